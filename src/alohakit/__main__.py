@@ -1,0 +1,5 @@
+import sys
+
+from alohakit.cli import main
+
+sys.exit(main())

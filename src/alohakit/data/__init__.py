@@ -1,0 +1,1 @@
+"""Demonstration data: the Episode schema, ACT-layout HDF5 files, training datasets."""
