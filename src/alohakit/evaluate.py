@@ -1,0 +1,467 @@
+"""Policy evaluation: rollouts in the sim or on the robot, and their success statistics.
+
+One rollout loop (:func:`rollout`) serves the sim and the real env, which share one
+interface (docs/ARCHITECTURE.md, "Env"). :func:`evaluate` runs many sim rollouts in
+parallel worker processes, each building its own env and policy with one torch thread, so
+the results do not depend on the number of workers. :func:`summarize` turns rollouts into
+the figures the paper reports: success rate (with a 95 % Wilson interval), the success of
+each stage (Table 1's columns), mean return and the policy's latency per step.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import logging
+import math
+import multiprocessing
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from alohakit.robot import FPS
+
+logger = logging.getLogger(__name__)
+
+#: The paper's Table 1 columns as the lowest reward stage that counts for each
+#: (REFERENCE section 1, "Rewards"). Transfer Cube: 1 right gripper touches the cube,
+#: 2 lifted, 4 handed over. Insertion: 2 both objects grasped and lifted, 3 peg touches
+#: socket, 4 peg touches the pin.
+TABLE1_STAGES: dict[str, tuple[tuple[str, int], ...]] = {
+    "transfer_cube": (("Touched", 1), ("Lifted", 2), ("Transfer", 4)),
+    "insertion": (("Grasp", 2), ("Contact", 3), ("Insert", 4)),
+}
+MAX_REWARD = 4
+#: Two-sided 95 % normal quantile.
+Z_95 = 1.959963984540054
+#: Rollout seeds start here by default: far from the recorder's seeds (0, 1, ...), so
+#: evaluation never replays an object pose seen in training.
+DEFAULT_EVAL_SEED = 100_000
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What a worker needs to build the env of a rollout.
+
+    Attributes:
+        task: ``transfer_cube`` or ``insertion``.
+        cameras: cameras the policy reads (may be empty for a state-only policy).
+        height, width: image size of every camera.
+        episode_len: steps per rollout (REFERENCE section 1: 400 for both tasks).
+        render: the sim's render mode (``fast`` or ``stock``).
+        rig: path of a rig file for the real robot; None for the sim.
+    """
+
+    task: str
+    cameras: tuple[str, ...] = ()
+    height: int = 480
+    width: int = 640
+    episode_len: int = 400
+    render: str = "fast"
+    rig: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.task not in TABLE1_STAGES:
+            raise ValueError(f"EnvSpec.task must be one of {sorted(TABLE1_STAGES)}, got {self.task!r}")
+        if self.episode_len < 1:
+            raise ValueError(f"EnvSpec.episode_len must be >= 1, got {self.episode_len}")
+        if self.height < 1 or self.width < 1:
+            raise ValueError(f"EnvSpec image size must be positive, got {self.height}x{self.width}")
+
+    def with_cameras(self, cameras: Sequence[str]) -> EnvSpec:
+        """The same spec with ``cameras`` added (order kept, no duplicates)."""
+        merged = tuple(dict.fromkeys((*self.cameras, *cameras)))
+        return EnvSpec(self.task, merged, self.height, self.width, self.episode_len, self.render, self.rig)
+
+
+def build_env(spec: EnvSpec):
+    """The sim env of ``spec``, or the real robot's when ``spec.rig`` is set.
+
+    The hardware package is imported only for the real robot, so sim evaluation never
+    needs it.
+    """
+    if spec.rig is not None:
+        from alohakit.hardware.real_env import make_real_env
+
+        return make_real_env(spec.rig, cameras=spec.cameras, height=spec.height, width=spec.width)
+    from alohakit.sim import make_env
+
+    return make_env(
+        spec.task,
+        control="joint",
+        cameras=spec.cameras,
+        height=spec.height,
+        width=spec.width,
+        render=spec.render,
+        episode_len=spec.episode_len,
+    )
+
+
+@dataclass
+class Rollout:
+    """The outcome of one rollout.
+
+    Attributes:
+        seed: the env's reset seed (sets the object pose in the sim).
+        max_reward: highest reward stage reached (0..4).
+        success: ``max_reward == 4``.
+        episode_return: sum of the per-step rewards.
+        steps: steps executed.
+        latencies_s: (steps,) wall time of each ``policy.select_action`` call.
+        video: path of the rollout's video, if one was written.
+    """
+
+    seed: int
+    max_reward: int
+    success: bool
+    episode_return: float
+    steps: int
+    latencies_s: np.ndarray
+    video: str | None = None
+
+
+FrameSink = Callable[[dict[str, np.ndarray]], None]
+
+
+def rollout(env, policy, seed: int, episode_len: int, on_frame: FrameSink | None = None) -> Rollout:
+    """Run ``policy`` in ``env`` for one episode; the loop shared by sim and real robot.
+
+    The whole episode runs (the ACT protocol has no early stop, ARCHITECTURE "Env"),
+    unless the env truncates or terminates first. The real env paces itself at 50 Hz, so
+    nothing here sleeps.
+
+    Args:
+        env: an env with the alohakit interface.
+        policy: a ``Policy`` (``reset()``, ``select_action(obs) -> (14,)``).
+        seed: reset seed.
+        episode_len: the most steps to run.
+        on_frame: called with ``obs["images"]`` for every observation, the reset one
+            included (for videos).
+
+    Returns:
+        The rollout's outcome.
+    """
+    obs, info = env.reset(seed=seed)
+    policy.reset()
+    if on_frame is not None:
+        on_frame(obs["images"])
+    latencies = np.zeros(episode_len)
+    total = 0.0
+    max_reward = int(info.get("max_reward", 0))
+    steps = 0
+    while steps < episode_len:
+        start = time.perf_counter()
+        action = policy.select_action(obs)
+        latencies[steps] = time.perf_counter() - start
+        obs, reward, terminated, truncated, info = env.step(action)
+        steps += 1
+        total += float(reward)
+        max_reward = max(max_reward, int(info["max_reward"]))
+        if on_frame is not None:
+            on_frame(obs["images"])
+        if terminated or truncated:
+            break
+    return Rollout(
+        seed=seed,
+        max_reward=max_reward,
+        success=max_reward >= MAX_REWARD,
+        episode_return=total,
+        steps=steps,
+        latencies_s=latencies[:steps],
+    )
+
+
+def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion.
+
+    The interval is the set of p for which the score test does not reject:
+    ``(k/n - p)**2 <= z**2 * p * (1 - p) / n``. Unlike the normal approximation it stays
+    inside [0, 1] and is not empty at 0 or n successes, which matter at 50 rollouts.
+
+    Args:
+        successes: k, 0 <= k <= n.
+        n: number of trials, > 0.
+        z: normal quantile (1.96 for 95 %).
+
+    Returns:
+        (low, high).
+    """
+    if n < 1 or not 0 <= successes <= n:
+        raise ValueError(f"wilson_interval needs 0 <= successes <= n and n >= 1, got {successes}/{n}")
+    p = successes / n
+    z2 = z * z
+    denom = 1.0 + z2 / n
+    center = (p + z2 / (2 * n)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    # Clip rounding noise at k = 0 or n, where the exact bound is 0 or 1.
+    return max(0.0, center - half), min(1.0, center + half)
+
+
+def summarize(task: str, rollouts: Sequence[Rollout]) -> dict[str, Any]:
+    """The figures of a set of rollouts, as written to the results JSON.
+
+    Returns:
+        A dict with ``episodes``, ``successes``, ``success_rate``, ``success_ci95``
+        (Wilson, [low, high]), ``stages`` (Table 1 column -> fraction of rollouts that
+        reached it), ``reward_reached`` (stage 1..4 -> fraction), ``mean_return``,
+        ``latency_ms`` (``mean`` and ``p99`` over all steps of all rollouts, and ``max``).
+    """
+    if task not in TABLE1_STAGES:
+        raise ValueError(f"task must be one of {sorted(TABLE1_STAGES)}, got {task!r}")
+    if not rollouts:
+        raise ValueError("summarize needs at least one rollout")
+    n = len(rollouts)
+    max_rewards = np.array([r.max_reward for r in rollouts])
+    successes = int(sum(r.success for r in rollouts))
+    low, high = wilson_interval(successes, n)
+    latencies_ms = np.concatenate([r.latencies_s for r in rollouts]) * 1e3
+    return {
+        "episodes": n,
+        "successes": successes,
+        "success_rate": successes / n,
+        "success_ci95": [low, high],
+        "stages": {name: float(np.mean(max_rewards >= stage)) for name, stage in TABLE1_STAGES[task]},
+        "reward_reached": {str(s): float(np.mean(max_rewards >= s)) for s in range(1, MAX_REWARD + 1)},
+        "mean_return": float(np.mean([r.episode_return for r in rollouts])),
+        "latency_ms": {
+            "mean": float(latencies_ms.mean()) if latencies_ms.size else 0.0,
+            "p99": float(np.percentile(latencies_ms, 99)) if latencies_ms.size else 0.0,
+            "max": float(latencies_ms.max()) if latencies_ms.size else 0.0,
+        },
+    }
+
+
+def rollout_seeds(seed: int, episodes: int, training_seeds: Iterable[int] = ()) -> list[int]:
+    """The seeds ``seed .. seed + episodes - 1``, checked disjoint from the training data's.
+
+    Raises:
+        ValueError: when a rollout would reuse a training episode's seed (and so its
+            object pose).
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    seeds = list(range(seed, seed + episodes))
+    overlap = sorted(set(seeds) & {int(s) for s in training_seeds})
+    if overlap:
+        raise ValueError(
+            f"rollout seeds {seed}..{seed + episodes - 1} include {len(overlap)} seeds of the "
+            f"training episodes (first: {overlap[:5]}); pick another --seed, e.g. "
+            f"{DEFAULT_EVAL_SEED} or above the largest training seed"
+        )
+    return seeds
+
+
+class VideoSink:
+    """Streams a rollout's frames to an mp4, the cameras tiled side by side, at 50 fps
+    (the control rate, so the video plays in real time). Streaming keeps memory flat: a
+    400-step episode at 480x640 would be 370 MB per camera in memory."""
+
+    def __init__(self, path: str | Path, cameras: Sequence[str]):
+        if not cameras:
+            raise ValueError(f"a video needs at least one camera ({path})")
+        self._path = str(path)
+        self._cameras = tuple(cameras)
+        self._writer = None
+
+    def __enter__(self) -> VideoSink:
+        import imageio.v2 as imageio
+
+        self._writer = imageio.get_writer(self._path, fps=FPS, codec="libx264", macro_block_size=2)
+        return self
+
+    def __call__(self, images: dict[str, np.ndarray]) -> None:
+        missing = [c for c in self._cameras if c not in images]
+        if missing:
+            raise ValueError(f"video {self._path}: observation lacks cameras {missing}, has {sorted(images)}")
+        self._writer.append_data(np.concatenate([images[c] for c in self._cameras], axis=1))  # (H, n*W, 3)
+
+    def __exit__(self, *exc) -> None:
+        self._writer.close()
+
+
+PolicyFactory = Callable[[], Any]
+
+
+class _RolloutWorker:
+    """A policy and its env(s), built once per process and reused for every rollout.
+
+    Rollouts that write a video need ``video_cameras`` rendered even when the policy reads
+    none (a state-only policy); those run in a second env with the cameras added. Physics
+    does not depend on rendering, so both envs give the same rollout for a seed.
+    """
+
+    def __init__(self, policy_factory: PolicyFactory, spec: EnvSpec, video_cameras: Sequence[str]):
+        self._spec = spec
+        self._video_spec = spec.with_cameras(video_cameras)
+        self._policy = policy_factory()
+        self._envs: dict[EnvSpec, Any] = {}
+
+    def _env(self, spec: EnvSpec):
+        if spec not in self._envs:
+            self._envs[spec] = build_env(spec)
+        return self._envs[spec]
+
+    def run(self, seed: int, video_path: str | None) -> Rollout:
+        if video_path is None:
+            return rollout(self._env(self._spec), self._policy, seed, self._spec.episode_len)
+        cameras = self._video_spec.cameras
+        with VideoSink(video_path, cameras) as sink:
+            result = rollout(self._env(self._video_spec), self._policy, seed, self._spec.episode_len, sink)
+        result.video = video_path
+        return result
+
+    def close(self) -> None:
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+
+
+# One worker per pool process, set by the pool's initializer (the standard way to keep
+# state across a ProcessPoolExecutor's tasks).
+_worker: _RolloutWorker | None = None
+
+
+def _set_torch_threads(n: int) -> int | None:
+    """Set torch's intra-op threads to ``n`` and return the previous count (None if the
+    policy never imported torch, which is then left unimported).
+
+    One thread per worker keeps parallel workers from oversubscribing the cores and makes
+    a rollout's arithmetic the same whichever process runs it.
+    """
+    torch = sys.modules.get("torch")
+    if torch is None:
+        return None
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n)
+    return previous
+
+
+def _init_pool_worker(policy_factory: PolicyFactory, spec: EnvSpec, video_cameras: Sequence[str]) -> None:
+    global _worker
+    _worker = _RolloutWorker(policy_factory, spec, video_cameras)
+    _set_torch_threads(1)
+
+
+def _pool_run(seed: int, video_path: str | None) -> Rollout:
+    assert _worker is not None, "pool worker used before its initializer ran"
+    return _worker.run(seed, video_path)
+
+
+def evaluate(
+    policy_factory: PolicyFactory,
+    spec: EnvSpec,
+    seeds: Sequence[int],
+    workers: int = 1,
+    video_dir: str | Path | None = None,
+    videos: int = 0,
+    video_cameras: Sequence[str] = ("top",),
+    progress: Callable[[Rollout], None] | None = None,
+) -> list[Rollout]:
+    """Roll out a policy once per seed, in ``workers`` processes.
+
+    Each worker calls ``policy_factory()`` once and builds its own env; torch runs one
+    thread per worker (also in the serial case for the sim), so the rollouts are the
+    same for any number of workers. The real robot (``spec.rig``) runs serially in this
+    process with torch's default threads, as its latency matters.
+
+    Args:
+        policy_factory: picklable callable returning a fresh ``Policy`` (for example
+            ``functools.partial(alohakit.train.load_policy, run_dir)``).
+        spec: the env to build.
+        seeds: one rollout per seed, results in this order.
+        workers: processes to use (1 = in this process).
+        video_dir: folder for the videos (created if missing).
+        videos: write a video of the first ``videos`` rollouts.
+        video_cameras: cameras in the videos if the policy reads none; otherwise the
+            policy's cameras are shown.
+        progress: called with each finished rollout (in seed order).
+
+    Returns:
+        One :class:`Rollout` per seed.
+    """
+    seeds = [int(s) for s in seeds]
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if spec.rig is not None and workers != 1:
+        raise ValueError(f"the real robot ({spec.rig}) runs one rollout at a time; use --workers 1")
+    if videos > 0 and video_dir is None:
+        raise ValueError("videos > 0 needs a video_dir")
+    if videos > 0:
+        Path(video_dir).mkdir(parents=True, exist_ok=True)
+    cams = spec.cameras or tuple(video_cameras)
+    paths = [
+        str(Path(video_dir) / f"rollout_{seed}.mp4") if i < videos else None for i, seed in enumerate(seeds)
+    ]
+    workers = min(workers, len(seeds))
+    results: list[Rollout] = []
+    if workers == 1:
+        tasks = _serial(policy_factory, spec, cams, seeds, paths)
+    else:
+        tasks = _parallel(policy_factory, spec, cams, seeds, paths, workers)
+    for result in tasks:
+        logger.info("rollout seed %d: max reward %d, return %.0f", result.seed, result.max_reward, result.episode_return)
+        if progress is not None:
+            progress(result)
+        results.append(result)
+    return results
+
+
+def _serial(policy_factory, spec, cams, seeds, paths):
+    worker = _RolloutWorker(policy_factory, spec, cams)
+    previous = _set_torch_threads(1) if spec.rig is None else None
+    try:
+        for seed, path in zip(seeds, paths):
+            yield worker.run(seed, path)
+    finally:
+        worker.close()
+        if previous is not None:
+            _set_torch_threads(previous)
+
+
+def _parallel(policy_factory, spec, cams, seeds, paths, workers):
+    # spawn, not fork: a forked child would inherit the parent's torch thread pool and any
+    # GL context, neither of which survives a fork.
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=ctx,
+        initializer=_init_pool_worker,
+        initargs=(policy_factory, spec, cams),
+    ) as pool:
+        yield from pool.map(_pool_run, seeds, paths)
+
+
+def results_dict(task: str, rollouts: Sequence[Rollout], settings: dict[str, Any]) -> dict[str, Any]:
+    """The results JSON: ``settings`` (what was evaluated and how), the summary figures
+    (:func:`summarize`), the video paths and one entry per rollout."""
+    return {
+        "task": task,
+        "settings": settings,
+        **summarize(task, rollouts),
+        "videos": [r.video for r in rollouts if r.video is not None],
+        "rollouts": [
+            {
+                "seed": r.seed,
+                "success": r.success,
+                "max_reward": r.max_reward,
+                "return": r.episode_return,
+                "steps": r.steps,
+                "latency_ms_mean": float(r.latencies_s.mean() * 1e3) if r.steps else 0.0,
+            }
+            for r in rollouts
+        ],
+    }
+
+
+def write_results(path: str | Path, results: dict[str, Any]) -> None:
+    """Write ``results`` as indented JSON, atomically (temporary file renamed in place)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(results, indent=2) + "\n")
+    tmp.replace(path)
