@@ -1,0 +1,381 @@
+"""The training dataset: (episode, t) samples of a folder of ACT-format episodes.
+
+A sample is the observation at step t (qpos, the configured cameras, env_state) and the
+action chunk a_t..a_{t+k-1}, padded to k past the episode end with ``is_pad`` set
+(paper Sec. IV: the policy predicts k future actions). Samples are drawn uniformly over
+all timesteps of all episodes, so a long episode is drawn more often than a short one.
+
+Images are resized to the config's image size once, when decoded. When all frames fit in
+the memory budget they are decoded up front and held as uint8 (the original ACT re-reads
+every frame from HDF5 at every step, which starves the model); otherwise each sample reads
+its frames from the files, in DataLoader worker processes.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from alohakit.data.hdf5 import EpisodeFile
+from alohakit.data.stats import Stats, compute_stats, stats_arrays
+
+logger = logging.getLogger(__name__)
+
+#: Default share of the available RAM that decoded images may take.
+DEFAULT_MEMORY_FRACTION = 0.5
+
+_EPISODE_NUMBER = re.compile(r"(\d+)")
+
+
+def list_episodes(data_dir: str | os.PathLike) -> list[Path]:
+    """The ``*.hdf5`` files of a folder, in natural order (episode_2 before episode_10).
+
+    Raises:
+        ValueError: the folder does not exist or holds no .hdf5 file.
+    """
+    data_dir = Path(data_dir)
+    if not data_dir.is_dir():
+        raise ValueError(f"data folder {data_dir} does not exist; record episodes into it first")
+    paths = sorted(
+        data_dir.glob("*.hdf5"),
+        key=lambda p: [int(s) if s.isdigit() else s for s in _EPISODE_NUMBER.split(p.name)],
+    )
+    if not paths:
+        raise ValueError(
+            f"no .hdf5 episodes in {data_dir}; record some with `alohakit record-sim --out {data_dir}`"
+        )
+    return paths
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """What the trainer needs to know about one episode file before reading its data."""
+
+    path: Path
+    length: int
+    cameras: tuple[str, ...]
+    env_state_dim: int  # 0 when the file has no env_state
+    seed: int | None  # attrs['seed'] of sim recordings, else None
+
+
+def scan_episodes(paths: Sequence[Path]) -> list[EpisodeInfo]:
+    """Length, cameras, env_state size and seed of each file (no image is read)."""
+    infos = []
+    for path in paths:
+        with EpisodeFile(path) as ep:
+            env_state = ep.env_state
+            seed = ep.attrs.get("seed")
+            length, cameras = ep.length, ep.cameras
+        infos.append(
+            EpisodeInfo(
+                path=Path(path),
+                length=int(length),
+                cameras=tuple(cameras),
+                env_state_dim=0 if env_state is None else int(env_state.shape[1]),
+                seed=None if seed is None else int(seed),
+            )
+        )
+    return infos
+
+
+def split_episodes(
+    paths: Sequence[Path], val_fraction: float, seed: int
+) -> tuple[list[Path], list[Path]]:
+    """Episode-level train/validation split, fixed by `seed` (original ACT: 80/20).
+
+    With ``val_fraction > 0`` at least one episode goes to validation and one to training.
+
+    Raises:
+        ValueError: the fraction is outside [0, 1) or there are too few episodes to split.
+    """
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    n = len(paths)
+    n_val = 0 if val_fraction == 0 else max(1, round(n * val_fraction))
+    if n - n_val < 1:
+        raise ValueError(
+            f"{n} episode(s) cannot be split with val_fraction={val_fraction}; record more "
+            f"episodes or pass --val-fraction 0 (no validation)"
+        )
+    order = torch.randperm(n, generator=torch.Generator().manual_seed(seed)).tolist()
+    val = sorted(order[:n_val])
+    train = sorted(order[n_val:])
+    return [paths[i] for i in train], [paths[i] for i in val]
+
+
+def check_episodes(infos: Sequence[EpisodeInfo], cameras: Sequence[str], env_state_dim: int) -> None:
+    """Check that every episode has the cameras and env_state the config asks for.
+
+    Raises:
+        ValueError: naming the first file that lacks a camera or has the wrong env_state.
+    """
+    for info in infos:
+        _check_cameras(info.path, info.cameras, cameras)
+        if env_state_dim and info.env_state_dim != env_state_dim:
+            raise ValueError(
+                f"{info.path}: env_state has size {info.env_state_dim} (0 = absent) but the config "
+                f"needs {env_state_dim}; the state preset needs sim episodes with env_state"
+            )
+
+
+def _check_cameras(path: Path, have: Sequence[str], want: Sequence[str]) -> None:
+    missing = [c for c in want if c not in have]
+    if missing:
+        raise ValueError(
+            f"{path}: has no camera {missing} (it has {list(have)}); choose cameras it has "
+            f"with --set cameras=... or record them"
+        )
+
+
+def compute_dataset_stats(paths: Sequence[Path], use_env_state: bool) -> Stats:
+    """Normalization stats (mean/std per dimension over all frames) of the episodes."""
+    keys = ("qpos", "action", "env_state") if use_env_state else ("qpos", "action")
+    arrays: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+    for path in paths:
+        with EpisodeFile(path) as ep:
+            for key in keys:
+                arrays[key].append(getattr(ep, key))
+    return compute_stats(arrays)
+
+
+def available_memory_bytes() -> int:
+    """Available RAM (Linux MemAvailable; elsewhere the physical RAM)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def image_bytes(n_frames: int, n_cameras: int, image_size: tuple[int, int]) -> int:
+    """Bytes that `n_frames` decoded uint8 frames of `n_cameras` cameras take."""
+    return n_frames * n_cameras * image_size[0] * image_size[1] * 3
+
+
+def decode_frame(frame: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    """(h, w, 3) uint8 frame -> (3, H, W) uint8, resized with cv2 INTER_AREA when needed."""
+    height, width = image_size
+    if frame.shape[:2] != (height, width):
+        # INTER_AREA averages the source pixels a target pixel covers: no aliasing when
+        # shrinking 480x640 camera frames.
+        frame = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(frame.transpose(2, 0, 1))
+
+
+class ChunkDataset(Dataset):
+    """Samples of a set of episodes, indexed by a flat timestep index over all of them.
+
+    ``dataset[i]`` gives one sample, ``dataset.__getitems__(indices)`` a whole batch at once
+    (what the DataLoader calls with a batch sampler; see `collate_batch`):
+
+    * ``"qpos"`` (B, 14) float32, normalized;
+    * ``"images"`` (B, N, 3, H, W) uint8, only with cameras;
+    * ``"env_state"`` (B, S) float32, normalized, only with ``use_env_state``;
+    * ``"action"`` (B, k, 14) float32, normalized, zero where padded;
+    * ``"is_pad"`` (B, k) bool, True past the episode end.
+
+    Args:
+        paths: Episode files.
+        cameras: Camera names to return, in this order.
+        image_size: (H, W) the images are resized to.
+        chunk_size: k.
+        stats: Normalization stats (`alohakit.data.stats`).
+        use_env_state: Return env_state (the files must have it).
+        in_memory: Decode all frames now and keep them; False reads frames per sample.
+    """
+
+    def __init__(
+        self,
+        paths: Sequence[Path],
+        *,
+        cameras: Sequence[str],
+        image_size: tuple[int, int],
+        chunk_size: int,
+        stats: Stats,
+        use_env_state: bool,
+        in_memory: bool,
+    ) -> None:
+        self.paths = [Path(p) for p in paths]
+        self.cameras = tuple(cameras)
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.chunk_size = int(chunk_size)
+        self.use_env_state = use_env_state
+        self.in_memory = in_memory
+        keys = ("qpos", "action", "env_state") if use_env_state else ("qpos", "action")
+        norm = stats_arrays(stats, keys)
+
+        # EpisodeFile reopens itself in a DataLoader worker, so these can be shared.
+        self._files = [EpisodeFile(p) for p in self.paths]
+        lengths = []
+        low_dim: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+        for path, ep in zip(self.paths, self._files):
+            _check_cameras(path, ep.cameras, self.cameras)
+            for key in keys:
+                arr = getattr(ep, key)
+                if arr is None:
+                    raise ValueError(f"{path}: has no {key}; the state preset needs sim episodes with env_state")
+                mean, std = norm[key]
+                if arr.shape[1] != len(mean):
+                    raise ValueError(
+                        f"{path}: {key} has {arr.shape[1]} dimensions but the normalization stats "
+                        f"have {len(mean)}; the run was trained on other data"
+                    )
+                low_dim[key].append(((arr - mean) / std).astype(np.float32))
+            lengths.append(int(ep.length))
+            ep.close()
+        self.lengths = np.asarray(lengths, dtype=np.int64)
+        self.starts = np.concatenate([[0], np.cumsum(self.lengths)[:-1]]).astype(np.int64)
+        ends = self.starts + self.lengths
+        # Flat index -> exclusive end of its episode, so a chunk is idx..min(idx+k, end).
+        self._end = np.repeat(ends, self.lengths)  # (N,)
+        self._low_dim = {k: np.concatenate(v) for k, v in low_dim.items()}  # key -> (N, D)
+        self._images: np.ndarray | None = None
+        if in_memory and self.cameras:
+            self._images = self._decode_all()  # (N, n_cam, 3, H, W)
+
+    def __len__(self) -> int:
+        return int(self.lengths.sum())
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """Flat index -> (episode number, t)."""
+        episode = int(np.searchsorted(self.starts, index, side="right") - 1)
+        return episode, int(index - self.starts[episode])
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        return {k: v[0] for k, v in self.__getitems__([index]).items()}
+
+    def __getitems__(self, indices: Sequence[int]) -> dict[str, torch.Tensor]:
+        idx = np.asarray(indices, dtype=np.int64)  # (B,)
+        if idx.size and (idx.min() < 0 or idx.max() >= len(self)):
+            raise IndexError(f"sample index out of range [0, {len(self)}): {indices}")
+        steps = idx[:, None] + np.arange(self.chunk_size)[None, :]  # (B, k)
+        end = self._end[idx][:, None]  # (B, 1)
+        is_pad = steps >= end  # (B, k)
+        action = self._low_dim["action"][np.minimum(steps, end - 1)]  # (B, k, 14)
+        action[is_pad] = 0.0
+        batch = {
+            "qpos": torch.from_numpy(self._low_dim["qpos"][idx]),
+            "action": torch.from_numpy(action),
+            "is_pad": torch.from_numpy(is_pad),
+        }
+        if self.use_env_state:
+            batch["env_state"] = torch.from_numpy(self._low_dim["env_state"][idx])
+        if self.cameras:
+            images = self._images[idx] if self._images is not None else self._read_images(idx)
+            batch["images"] = torch.from_numpy(images)  # (B, n_cam, 3, H, W) uint8
+        return batch
+
+    def _read_images(self, idx: np.ndarray) -> np.ndarray:
+        height, width = self.image_size
+        out = np.empty((len(idx), len(self.cameras), 3, height, width), dtype=np.uint8)
+        for b, index in enumerate(idx):
+            episode, t = self.locate(int(index))
+            ep = self._files[episode]
+            for c, cam in enumerate(self.cameras):
+                out[b, c] = decode_frame(ep.image(cam, t), self.image_size)
+        return out
+
+    def _decode_all(self) -> np.ndarray:
+        height, width = self.image_size
+        n_bytes = image_bytes(len(self), len(self.cameras), self.image_size)
+        logger.info("decoding %d frames x %d cameras into memory (%.2f GB)",
+                    len(self), len(self.cameras), n_bytes / 1e9)
+        out = np.empty((len(self), len(self.cameras), 3, height, width), dtype=np.uint8)
+        for ep, start, length in zip(self._files, self.starts, self.lengths):
+            with ep:
+                for t in range(int(length)):
+                    for c, cam in enumerate(self.cameras):
+                        out[start + t, c] = decode_frame(ep.image(cam, t), self.image_size)
+        return out
+
+
+def collate_batch(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """DataLoader collate_fn for `ChunkDataset`: its ``__getitems__`` already batches."""
+    return batch
+
+
+class StepBatchSampler(Sampler[list[int]]):
+    """Batches of flat sample indices that depend only on (seed, step).
+
+    The samples of step s are the global positions s*B .. s*B+B-1 of an endless sequence of
+    epochs, each epoch a permutation of all N timesteps drawn from a generator seeded with
+    (seed, epoch). So every timestep is drawn once per epoch (uniform over timesteps),
+    resuming at step s draws exactly the batches an uninterrupted run would, and rank r of
+    a world of W processes takes its own contiguous B/W share of each global batch.
+
+    Args:
+        num_samples: N, the dataset length.
+        batch_size: B, the global batch size (all ranks together).
+        seed: Data-order seed.
+        start_step: First step to draw.
+        steps: Number of steps to draw (None: endless).
+        rank: This process's rank.
+        world_size: Number of processes; must divide B.
+    """
+
+    def __init__(
+        self,
+        num_samples: int,
+        batch_size: int,
+        seed: int,
+        start_step: int = 0,
+        steps: int | None = None,
+        rank: int = 0,
+        world_size: int = 1,
+    ) -> None:
+        if num_samples < 1:
+            raise ValueError("StepBatchSampler needs at least one sample")
+        if batch_size % world_size:
+            raise ValueError(
+                f"batch size {batch_size} is not divisible by the {world_size} processes; "
+                f"pass --batch-size a multiple of {world_size}"
+            )
+        self.num_samples = num_samples
+        self.batch_size = batch_size
+        self.seed = seed
+        self.start_step = start_step
+        self.steps = steps
+        self.rank = rank
+        self.world_size = world_size
+        self._epoch = -1
+        self._perm: torch.Tensor | None = None
+
+    def _permutation(self, epoch: int) -> torch.Tensor:
+        if epoch != self._epoch:
+            gen = torch.Generator().manual_seed(self.seed * 1_000_003 + epoch)
+            self._perm = torch.randperm(self.num_samples, generator=gen)
+            self._epoch = epoch
+        return self._perm
+
+    def global_batch(self, step: int) -> list[int]:
+        """The B flat indices of step `step`, for all ranks together."""
+        out = []
+        for pos in range(step * self.batch_size, (step + 1) * self.batch_size):
+            epoch, offset = divmod(pos, self.num_samples)
+            out.append(int(self._permutation(epoch)[offset]))
+        return out
+
+    def __iter__(self) -> Iterator[list[int]]:
+        share = self.batch_size // self.world_size
+        step = self.start_step
+        while self.steps is None or step < self.start_step + self.steps:
+            batch = self.global_batch(step)
+            yield batch[self.rank * share:(self.rank + 1) * share]
+            step += 1
+
+    def __len__(self) -> int:
+        if self.steps is None:
+            raise TypeError("an endless StepBatchSampler has no length")
+        return self.steps
