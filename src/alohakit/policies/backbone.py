@@ -1,0 +1,139 @@
+"""ResNet18 image backbone with frozen batch norm folded into the convolutions.
+
+ACT uses torchvision's ResNet18 up to layer4 (stride 32) with frozen batch-norm statistics
+(REFERENCE section 3). A frozen batch norm is a fixed per-channel affine map y = s*x + t,
+so conv followed by it equals one convolution with weight W*s and bias t. We compute W*s
+on the fly (the conv weight still trains, so the fold cannot be done once), which replaces
+a pass of multiply/add over every activation map (0.38 s per training step at 480x640 in
+LeRobot, REFERENCE section 3) by a multiply over the 11M weights. The module tree and
+state_dict keys stay torchvision's, so a torchvision resnet18 state dict loads directly.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torchvision.models import resnet18
+from torchvision.models.resnet import BasicBlock
+from torchvision.ops import FrozenBatchNorm2d
+
+log = logging.getLogger(__name__)
+
+# ImageNet statistics the torchvision weights were trained with (REFERENCE section 3).
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+BACKBONE_CHANNELS = 512  # layer4 output channels of ResNet18
+
+
+def feature_size(pixels: int) -> int:
+    """Feature-map size along one axis: conv1, maxpool and layers 2-4 each halve, rounding up."""
+    for _ in range(5):
+        pixels = (pixels + 1) // 2
+    return pixels
+
+
+def _conv_bn(x: torch.Tensor, conv: nn.Conv2d, bn: FrozenBatchNorm2d) -> torch.Tensor:
+    """bn(conv(x)) as one convolution: weight W * s, bias t (s, t the frozen affine map)."""
+    scale = bn.weight * (bn.running_var + bn.eps).rsqrt()  # (C_out,)
+    shift = bn.bias - bn.running_mean * scale  # (C_out,)
+    weight = conv.weight * scale[:, None, None, None]  # (C_out, C_in, kh, kw)
+    return F.conv2d(x, weight, shift, conv.stride, conv.padding, conv.dilation, conv.groups)
+
+
+def _block(x: torch.Tensor, block: BasicBlock) -> torch.Tensor:
+    """torchvision BasicBlock.forward with each conv+bn pair folded."""
+    out = F.relu(_conv_bn(x, block.conv1, block.bn1))
+    out = _conv_bn(out, block.conv2, block.bn2)
+    identity = x if block.downsample is None else _conv_bn(x, block.downsample[0], block.downsample[1])
+    return F.relu(out + identity)
+
+
+class Backbone(nn.Module):
+    """ResNet18 conv1..layer4 of torchvision with frozen batch norm.
+
+    Args:
+        fold_batch_norm: Run each conv+bn pair as one folded convolution (exactly the same
+            function; False runs torchvision's modules as they are, kept for the equivalence
+            test and for debugging).
+        channels_last: Run the convolutions in channels-last memory layout (faster with
+            oneDNN on CPU; the same numbers up to rounding).
+    """
+
+    def __init__(self, fold_batch_norm: bool = True, channels_last: bool = True) -> None:
+        super().__init__()
+        body = resnet18(weights=None, norm_layer=FrozenBatchNorm2d)
+        del body.avgpool, body.fc  # features only: stop after layer4
+        self.body = body
+        self.fold_batch_norm = fold_batch_norm
+        self.channels_last = channels_last
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def normalize(self, images: torch.Tensor) -> torch.Tensor:
+        """uint8 (B, 3, H, W) -> float (B, 3, H, W): /255 then ImageNet mean/std."""
+        x = images.float().div_(255.0)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return (x - self.mean) / self.std
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """Features of a batch of images.
+
+        Args:
+            images: (B, 3, H, W) uint8 RGB.
+
+        Returns:
+            (B, 512, feature_size(H), feature_size(W)) feature maps (channels-last layout when enabled).
+        """
+        b = self.body
+        x = self.normalize(images)
+        if not self.fold_batch_norm:
+            x = b.maxpool(b.relu(b.bn1(b.conv1(x))))
+            return b.layer4(b.layer3(b.layer2(b.layer1(x))))
+        x = b.maxpool(F.relu(_conv_bn(x, b.conv1, b.bn1)))
+        for layer in (b.layer1, b.layer2, b.layer3, b.layer4):
+            for block in layer:
+                x = _block(x, block)
+        return x
+
+    def load_torchvision_weights(self, path: str | Path) -> None:
+        """Load a torchvision resnet18 state dict (e.g. the ImageNet weights) from a local file.
+
+        Accepts `torch.save` files (.pth/.pt) and .safetensors. The classifier (`fc.*`) is
+        ignored; batch-norm `num_batches_tracked` entries are dropped by FrozenBatchNorm2d.
+
+        Raises:
+            ValueError: the file is missing or is not a resnet18 state dict.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"backbone weights file {path} does not exist; pass a local torchvision "
+                             f"resnet18 state dict (e.g. resnet18-f37072fd.pth) or leave backbone_weights unset")
+        if path.suffix == ".safetensors":
+            from safetensors.torch import load_file
+
+            state = load_file(str(path))
+        else:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(state, dict):
+            raise ValueError(f"{path} holds a {type(state).__name__}, not a resnet18 state dict")
+        state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+        result = self.body.load_state_dict(state, strict=False)
+        if result.missing_keys or result.unexpected_keys:
+            raise ValueError(
+                f"{path} is not a torchvision resnet18 state dict: missing {result.missing_keys[:5]}, "
+                f"unexpected {result.unexpected_keys[:5]}"
+            )
+        log.info("loaded backbone weights from %s", path)
+
+
+def build_backbone(weights_path: str | None) -> Backbone:
+    """The ACT backbone; `weights_path` (ACTConfig.backbone_weights) loads a local file."""
+    backbone = Backbone()
+    if weights_path is not None:
+        backbone.load_torchvision_weights(weights_path)
+    return backbone

@@ -1,0 +1,198 @@
+"""ACT configuration: one typed dataclass, its presets, and JSON round trips.
+
+Only builders (`build_act`, `build_backbone`, ...) read an `ACTConfig`; the modules they
+build take plain arguments. A run directory stores `ACTConfig.to_dict()` in its
+config.json, so a checkpoint is always rebuilt with its own architecture (nanoGPT habit).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from alohakit.robot import ACTION_DIM, STATE_DIM
+
+DECODER_OUTPUT_LAYERS = ("last", "first")
+
+
+@dataclass
+class ACTConfig:
+    """Hyperparameters of the ACT policy (paper Sec. IV, REFERENCE section 3).
+
+    The defaults are the paper's Table (the `paper` preset) with the sim's `top` camera.
+
+    Attributes:
+        cameras: Camera names fed to the backbone, in this order. Empty for a state-only
+            policy. All cameras must have the same image size.
+        image_size: (H, W) of every camera image, pixels.
+        state_dim: Size of qpos (14 for ALOHA: 2 arms x (6 joints + gripper)).
+        action_dim: Size of one action (14, the same layout as qpos).
+        env_state_dim: Size of the privileged env_state vector given to the model as one
+            extra encoder token (the `state` preset); 0 disables it. Sim object poses:
+            7 for transfer cube, 14 for insertion (REFERENCE section 1).
+        chunk_size: k, the number of future actions predicted per query (paper: 100).
+        d_model: Transformer hidden size (paper: 512).
+        n_heads: Attention heads (paper: 8); must divide d_model.
+        dim_feedforward: Hidden size of the feed-forward blocks (paper: 3200).
+        enc_layers: Layers of the policy's transformer encoder (paper: 4).
+        dec_layers: Layers of the transformer decoder (paper: 7).
+        vae_enc_layers: Layers of the CVAE encoder (the original code: 4, as enc_layers).
+        pre_norm: LayerNorm before each sub-block (True) or after (False, the original).
+        dropout: Dropout probability in every transformer layer (paper: 0.1).
+        latent_dim: Size of the CVAE latent z (paper: 32).
+        use_vae: Train with the CVAE encoder and the KL term. False is the paper's
+            "no CVAE" ablation: z is always 0 and the loss is L1 only.
+        kl_weight: beta, the weight of the KL term (paper: 10).
+        decoder_output_layer: Which decoder layer feeds the action head. "last" is the
+            correct model; "first" reproduces the original code, which builds dec_layers
+            layers but reads the first one's output, so layers 2.. get no gradient
+            (REFERENCE section 3, "The decoder bug").
+        backbone_weights: Optional path to a local torchvision resnet18 state dict
+            (.pth/.pt or .safetensors). None trains the backbone from scratch (ImageNet
+            weights cannot be downloaded here, REFERENCE section 3).
+        lr: AdamW learning rate of the transformer and heads (paper: 1e-5).
+        lr_backbone: AdamW learning rate of the ResNet18 backbone (original: 1e-5).
+        weight_decay: AdamW weight decay (original: 1e-4).
+        batch_size: Training batch size (paper: 8).
+    """
+
+    cameras: tuple[str, ...] = ("top",)
+    image_size: tuple[int, int] = (480, 640)
+    state_dim: int = STATE_DIM
+    action_dim: int = ACTION_DIM
+    env_state_dim: int = 0
+    chunk_size: int = 100
+    d_model: int = 512
+    n_heads: int = 8
+    dim_feedforward: int = 3200
+    enc_layers: int = 4
+    dec_layers: int = 7
+    vae_enc_layers: int = 4
+    pre_norm: bool = False
+    dropout: float = 0.1
+    latent_dim: int = 32
+    use_vae: bool = True
+    kl_weight: float = 10.0
+    decoder_output_layer: str = "last"
+    backbone_weights: str | None = None
+    lr: float = 1e-5
+    lr_backbone: float = 1e-5
+    weight_decay: float = 1e-4
+    batch_size: int = 8
+
+    def __post_init__(self) -> None:
+        # JSON gives lists; keep the tuple types so configs compare equal after a round trip.
+        self.cameras = tuple(self.cameras)
+        self.image_size = tuple(self.image_size)
+        for name in self.cameras:
+            if not isinstance(name, str) or not name:
+                raise ValueError(f"ACTConfig.cameras must be non-empty strings, got {self.cameras!r}")
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"ACTConfig.cameras has duplicates: {self.cameras!r}; list each camera once")
+        if len(self.image_size) != 2 or any(int(s) != s or s < 32 for s in self.image_size):
+            raise ValueError(
+                f"ACTConfig.image_size must be (H, W) with both >= 32 (the backbone has stride 32), "
+                f"got {self.image_size!r}"
+            )
+        self.image_size = (int(self.image_size[0]), int(self.image_size[1]))
+        positive = ("state_dim", "action_dim", "chunk_size", "d_model", "n_heads", "dim_feedforward",
+                    "enc_layers", "dec_layers", "vae_enc_layers", "latent_dim", "batch_size")
+        for name in positive:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"ACTConfig.{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.env_state_dim, int) or self.env_state_dim < 0:
+            raise ValueError(f"ACTConfig.env_state_dim must be an integer >= 0, got {self.env_state_dim!r}")
+        if self.d_model % self.n_heads:
+            raise ValueError(
+                f"ACTConfig.n_heads={self.n_heads} must divide d_model={self.d_model}; "
+                f"pick e.g. n_heads=8 with d_model a multiple of 8"
+            )
+        if self.d_model % 2:
+            raise ValueError(
+                f"ACTConfig.d_model must be even for the 2-D sine position embedding, got {self.d_model}"
+            )
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"ACTConfig.dropout must be in [0, 1), got {self.dropout!r}")
+        if self.kl_weight < 0:
+            raise ValueError(f"ACTConfig.kl_weight must be >= 0, got {self.kl_weight!r}")
+        if self.decoder_output_layer not in DECODER_OUTPUT_LAYERS:
+            raise ValueError(
+                f"ACTConfig.decoder_output_layer must be one of {DECODER_OUTPUT_LAYERS}, "
+                f"got {self.decoder_output_layer!r}"
+            )
+        for name in ("lr", "lr_backbone"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"ACTConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.weight_decay < 0:
+            raise ValueError(f"ACTConfig.weight_decay must be >= 0, got {self.weight_decay!r}")
+        if self.backbone_weights is not None and not self.cameras:
+            raise ValueError(
+                f"ACTConfig.backbone_weights={self.backbone_weights!r} given but cameras is empty; "
+                f"a state-only policy has no backbone"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready dict (tuples become lists)."""
+        out = dataclasses.asdict(self)
+        out["cameras"] = list(self.cameras)
+        out["image_size"] = list(self.image_size)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ACTConfig:
+        """Inverse of `to_dict`; rejects unknown keys (a typo must not pass silently)."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown ACTConfig fields {unknown}; valid fields: {sorted(known)}")
+        return cls(**data)
+
+
+# Each preset lists only what differs from the dataclass defaults (the paper's Table).
+PRESETS: dict[str, dict[str, Any]] = {
+    # Paper Table (REFERENCE section 3); the paper's real rig has 4 cameras, the sim uses top.
+    "paper": {},
+    # Trains on a 2-core CPU: the shapes REFERENCE section 3 measured at 0.39-0.41 s per
+    # batch-8 step (LeRobot 0.41 s); our own figure is in benchmarks/bench_act_speed.py.
+    "cpu": {
+        "image_size": (120, 160),
+        "d_model": 256,
+        "dim_feedforward": 1024,
+        "enc_layers": 2,
+        "dec_layers": 1,
+        "vae_enc_layers": 2,
+    },
+    # No images: qpos plus the privileged env_state as tokens, for fast checks of the
+    # chunking, CVAE and ensembling machinery. env_state_dim 7 is the transfer-cube box
+    # pose; the trainer overrides it from the dataset (insertion: 14).
+    "state": {
+        "cameras": (),
+        "env_state_dim": 7,
+        "d_model": 256,
+        "dim_feedforward": 1024,
+        "enc_layers": 2,
+        "dec_layers": 2,
+        "vae_enc_layers": 2,
+        # No image backbone to protect and a small model: 1e-4 makes the few-minute
+        # machinery checks converge; the paper's 1e-5 is kept for the image presets.
+        "lr": 1e-4,
+        "batch_size": 32,
+    },
+}
+
+
+def make_config(preset: str, **overrides: Any) -> ACTConfig:
+    """Build the config of a preset, with field overrides (e.g. from the command line).
+
+    Args:
+        preset: One of `PRESETS` ("paper", "cpu", "state").
+        **overrides: ACTConfig fields to replace.
+
+    Raises:
+        ValueError: unknown preset or field, or an invalid value.
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"unknown ACT preset {preset!r}; choose one of {sorted(PRESETS)}")
+    return ACTConfig.from_dict({**PRESETS[preset], **overrides})

@@ -1,0 +1,180 @@
+"""DETR-style transformer encoder and decoder, batch first, on scaled_dot_product_attention.
+
+The layers are those of DETR/ACT (REFERENCE section 3): position embeddings are added to
+queries and keys (never values) in every layer, ReLU feed-forward, dropout, post-norm by
+default or pre-norm. Attention runs batch first through `F.scaled_dot_product_attention`,
+so PyTorch picks its fused kernels; nn.MultiheadAttention in the sequence-first layout of
+the public code always materialises the weights (REFERENCE section 3).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class Attention(nn.Module):
+    """Multi-head attention with separate q/k/v projections.
+
+    Args:
+        d_model: Model width.
+        n_heads: Number of heads (divides d_model).
+        dropout: Dropout on the attention weights during training.
+    """
+
+    def __init__(self, d_model: int, n_heads: int, dropout: float) -> None:
+        super().__init__()
+        self.n_heads = n_heads
+        self.dropout = dropout
+        self.q_proj = nn.Linear(d_model, d_model)
+        self.k_proj = nn.Linear(d_model, d_model)
+        self.v_proj = nn.Linear(d_model, d_model)
+        self.out_proj = nn.Linear(d_model, d_model)
+
+    def forward(
+        self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, key_pad: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Attend from `query` (B, Lq, D) to `key`/`value` (B, Lk, D).
+
+        `key_pad` (B, Lk) bool marks keys to ignore (True = padding). Returns (B, Lq, D).
+        """
+        b, lq, d = query.shape
+        lk = key.shape[1]
+        h = self.n_heads
+        q = self.q_proj(query).view(b, lq, h, d // h).transpose(1, 2)  # (B, h, Lq, dh)
+        k = self.k_proj(key).view(b, lk, h, d // h).transpose(1, 2)  # (B, h, Lk, dh)
+        v = self.v_proj(value).view(b, lk, h, d // h).transpose(1, 2)  # (B, h, Lk, dh)
+        mask = None if key_pad is None else ~key_pad[:, None, None, :]  # (B, 1, 1, Lk), True = attend
+        p = self.dropout if self.training else 0.0
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p)  # (B, h, Lq, dh)
+        return self.out_proj(out.transpose(1, 2).reshape(b, lq, d))  # (B, Lq, D)
+
+
+class FeedForward(nn.Module):
+    """Linear -> ReLU -> dropout -> Linear."""
+
+    def __init__(self, d_model: int, dim_feedforward: int, dropout: float) -> None:
+        super().__init__()
+        self.linear1 = nn.Linear(d_model, dim_feedforward)
+        self.linear2 = nn.Linear(dim_feedforward, d_model)
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.linear2(self.dropout(F.relu(self.linear1(x))))
+
+
+class EncoderLayer(nn.Module):
+    """Self-attention + feed-forward, post- or pre-norm (DETR's TransformerEncoderLayer)."""
+
+    def __init__(self, d_model: int, n_heads: int, dim_feedforward: int, dropout: float, pre_norm: bool) -> None:
+        super().__init__()
+        self.self_attn = Attention(d_model, n_heads, dropout)
+        self.ffn = FeedForward(d_model, dim_feedforward, dropout)
+        self.norm1 = nn.LayerNorm(d_model)
+        self.norm2 = nn.LayerNorm(d_model)
+        self.dropout1 = nn.Dropout(dropout)
+        self.dropout2 = nn.Dropout(dropout)
+        self.pre_norm = pre_norm
+
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, key_pad: torch.Tensor | None) -> torch.Tensor:
+        """x (B, L, D), pos (B or 1, L, D), key_pad (B, L) or None -> (B, L, D)."""
+        if self.pre_norm:
+            y = self.norm1(x)
+            qk = y + pos
+            x = x + self.dropout1(self.self_attn(qk, qk, y, key_pad))
+            return x + self.dropout2(self.ffn(self.norm2(x)))
+        qk = x + pos
+        x = self.norm1(x + self.dropout1(self.self_attn(qk, qk, x, key_pad)))
+        return self.norm2(x + self.dropout2(self.ffn(x)))
+
+
+class DecoderLayer(nn.Module):
+    """Self-attention over queries, cross-attention to memory, feed-forward (DETR's layer)."""
+
+    def __init__(self, d_model: int, n_heads: int, dim_feedforward: int, dropout: float, pre_norm: bool) -> None:
+        super().__init__()
+        self.self_attn = Attention(d_model, n_heads, dropout)
+        self.cross_attn = Attention(d_model, n_heads, dropout)
+        self.ffn = FeedForward(d_model, dim_feedforward, dropout)
+        self.norm1 = nn.LayerNorm(d_model)
+        self.norm2 = nn.LayerNorm(d_model)
+        self.norm3 = nn.LayerNorm(d_model)
+        self.dropout1 = nn.Dropout(dropout)
+        self.dropout2 = nn.Dropout(dropout)
+        self.dropout3 = nn.Dropout(dropout)
+        self.pre_norm = pre_norm
+
+    def forward(
+        self, x: torch.Tensor, query_pos: torch.Tensor, memory: torch.Tensor, memory_key: torch.Tensor
+    ) -> torch.Tensor:
+        """x (B, k, D) queries, query_pos (1, k, D), memory (B, L, D), memory_key = memory + pos."""
+        if self.pre_norm:
+            y = self.norm1(x)
+            q = y + query_pos
+            x = x + self.dropout1(self.self_attn(q, q, y))
+            y = self.norm2(x)
+            x = x + self.dropout2(self.cross_attn(y + query_pos, memory_key, memory))
+            return x + self.dropout3(self.ffn(self.norm3(x)))
+        q = x + query_pos
+        x = self.norm1(x + self.dropout1(self.self_attn(q, q, x)))
+        x = self.norm2(x + self.dropout2(self.cross_attn(x + query_pos, memory_key, memory)))
+        return self.norm3(x + self.dropout3(self.ffn(x)))
+
+
+class Encoder(nn.Module):
+    """A stack of encoder layers; a final LayerNorm only with pre-norm (as DETR/ACT)."""
+
+    def __init__(self, layers: list[EncoderLayer], d_model: int, pre_norm: bool) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(layers)
+        self.norm = nn.LayerNorm(d_model) if pre_norm else None
+
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, key_pad: torch.Tensor | None = None) -> torch.Tensor:
+        """x (B, L, D), pos broadcastable to it, key_pad (B, L) True = padding -> (B, L, D)."""
+        for layer in self.layers:
+            x = layer(x, pos, key_pad)
+        return x if self.norm is None else self.norm(x)
+
+
+class Decoder(nn.Module):
+    """A stack of decoder layers with a final LayerNorm, read at a chosen layer.
+
+    Args:
+        layers: The decoder layers.
+        d_model: Model width.
+        output_layer: "last" feeds the last layer's output to the head (the correct model);
+            "first" reads the first layer's output as the original ACT code does (REFERENCE
+            section 3, "The decoder bug"). With "first" the later layers cannot influence
+            the output, so they are not run: they keep their parameters (the original's
+            parameter count) and get no gradient, exactly as in the original.
+    """
+
+    def __init__(self, layers: list[DecoderLayer], d_model: int, output_layer: str) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(layers)
+        self.norm = nn.LayerNorm(d_model)
+        self.n_run = len(layers) if output_layer == "last" else 1
+
+    def forward(self, query_pos: torch.Tensor, memory: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        """query_pos (1, k, D) learned queries, memory (B, L, D), pos (1 or B, L, D) -> (B, k, D)."""
+        b = memory.shape[0]
+        x = torch.zeros(b, *query_pos.shape[1:], dtype=memory.dtype, device=memory.device)  # (B, k, D)
+        memory_key = memory + pos  # same keys for every layer: computed once
+        for layer in self.layers[: self.n_run]:
+            x = layer(x, query_pos, memory, memory_key)
+        return self.norm(x)
+
+
+def build_encoder(d_model: int, n_heads: int, dim_feedforward: int, dropout: float, pre_norm: bool,
+                  n_layers: int) -> Encoder:
+    """An encoder of `n_layers` identical layers (used for the policy and the CVAE encoder)."""
+    layers = [EncoderLayer(d_model, n_heads, dim_feedforward, dropout, pre_norm) for _ in range(n_layers)]
+    return Encoder(layers, d_model, pre_norm)
+
+
+def build_decoder(d_model: int, n_heads: int, dim_feedforward: int, dropout: float, pre_norm: bool,
+                  n_layers: int, output_layer: str) -> Decoder:
+    """A decoder of `n_layers` layers read at `output_layer` ("last" or "first")."""
+    layers = [DecoderLayer(d_model, n_heads, dim_feedforward, dropout, pre_norm) for _ in range(n_layers)]
+    return Decoder(layers, d_model, output_layer)
