@@ -1,0 +1,154 @@
+"""Headless offscreen rendering of named cameras, with the model's stock look or fast settings.
+
+REFERENCE section 1 measured one 480x640 'top' frame at 82-90 ms with the stock settings
+(shadow map 4096, 4x multisampling, shadows and reflections) and 16 ms without them on our
+CPU renderer, so "fast" turns exactly those off and nothing else (same lights, same
+materials, same cameras).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+import weakref
+
+import mujoco
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+RENDER_SETTINGS = ("stock", "fast")
+
+# Headless backends tried in order when MUJOCO_GL does not name one: EGL (GPU or Mesa
+# llvmpipe), then OSMesa (pure software; Debian package libosmesa6).
+_HEADLESS_BACKENDS = ("egl", "osmesa")
+_KNOWN_BACKENDS = ("egl", "osmesa", "glfw")
+_working_backend: str | None = None  # the first backend that created a context
+
+
+def _backend_candidates() -> tuple[str, ...]:
+    forced = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if forced in _KNOWN_BACKENDS:
+        return (forced,)
+    return _HEADLESS_BACKENDS
+
+
+def create_gl_context(width: int, height: int):
+    """An OpenGL context made current on this thread: the backend MUJOCO_GL names, else
+    the first of EGL and OSMesa that works.
+
+    Raises:
+        RuntimeError: no backend could create a context; the message lists each failure.
+    """
+    global _working_backend
+    candidates = (_working_backend,) if _working_backend else _backend_candidates()
+    failures = []
+    for name in candidates:
+        try:
+            module = importlib.import_module(f"mujoco.{name}")
+            context = module.GLContext(width, height)
+            context.make_current()
+        except Exception as error:  # noqa: BLE001 - any failure means: try the next backend
+            failures.append(f"{name}: {type(error).__name__}: {error}")
+            continue
+        if _working_backend is None:
+            logger.info("rendering with the %s OpenGL backend", name)
+            _working_backend = name
+        return context
+    raise RuntimeError(
+        "alohakit.sim could not create an OpenGL context for offscreen rendering ("
+        + "; ".join(failures)
+        + "). Fix: install EGL (Debian/Ubuntu: apt-get install libegl1 libgl1) or OSMesa "
+        "(apt-get install libosmesa6), or set MUJOCO_GL=egl|osmesa to pick one; "
+        "use cameras=() to run the physics without rendering."
+    )
+
+
+class CameraRenderer:
+    """Renders a fixed list of the model's cameras at one resolution.
+
+    Args:
+        model: the compiled model; its offscreen buffer size and, for "fast", its
+            multisampling and shadow-map size are set here (visual settings only, the
+            physics is untouched).
+        cameras: camera names, each one of the model's cameras.
+        height, width: image size in pixels.
+        settings: "stock" (the model's look) or "fast" (no shadows, reflections or
+            multisampling).
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        cameras: tuple[str, ...],
+        height: int,
+        width: int,
+        settings: str = "fast",
+    ) -> None:
+        if settings not in RENDER_SETTINGS:
+            raise ValueError(f"unknown render setting {settings!r}; valid: {', '.join(RENDER_SETTINGS)}")
+        if height < 1 or width < 1:
+            raise ValueError(f"image size must be positive, got height={height} width={width}")
+        names = [model.camera(i).name for i in range(model.ncam)]
+        unknown = [c for c in cameras if c not in names]
+        if unknown:
+            raise ValueError(f"unknown camera(s) {unknown}; this model has: {', '.join(names)}")
+        self._model = model
+        self._camera_ids = {cam: names.index(cam) for cam in cameras}
+        self._height, self._width = height, width
+        # The offscreen framebuffer must hold the requested image.
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        if settings == "fast":
+            model.vis.quality.offsamples = 0
+            model.vis.quality.shadowsize = 0
+        self._gl = create_gl_context(model.vis.global_.offwidth, model.vis.global_.offheight)
+        self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+        self._scene = mujoco.MjvScene(model, maxgeom=2000)
+        if settings == "fast":
+            self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        self._option = mujoco.MjvOption()
+        self._perturb = mujoco.MjvPerturb()
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._pixels = np.empty((height, width, 3), dtype=np.uint8)
+        # Free the GL objects when the renderer is collected or at interpreter exit, before
+        # the EGL display itself is terminated (mujoco.egl's atexit hook runs after ours).
+        self._finalizer = weakref.finalize(self, _free_gl, self._context, self._gl)
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        return tuple(self._camera_ids)
+
+    def render(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        """Renders every camera of this renderer for the state in ``data``.
+
+        Returns:
+            camera name -> (H, W, 3) uint8 RGB image (a fresh array per call).
+        """
+        self._gl.make_current()  # several renderers may share this thread
+        images = {}
+        for cam, cam_id in self._camera_ids.items():
+            self._camera.fixedcamid = cam_id
+            mujoco.mjv_updateScene(
+                self._model, data, self._option, self._perturb, self._camera,
+                mujoco.mjtCatBit.mjCAT_ALL, self._scene,
+            )
+            mujoco.mjr_render(self._rect, self._scene, self._context)
+            mujoco.mjr_readPixels(self._pixels, None, self._rect, self._context)
+            images[cam] = self._pixels[::-1].copy()  # OpenGL rows run bottom-up
+        return images
+
+    def close(self) -> None:
+        """Frees the GL resources; the renderer is unusable afterwards."""
+        self._finalizer()
+
+
+def _free_gl(context: mujoco.MjrContext, gl) -> None:
+    gl.make_current()
+    context.free()
+    gl.free()
