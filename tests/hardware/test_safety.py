@@ -1,0 +1,60 @@
+"""Limit and step clamps hold for any command (property-based), against the brute-force
+definition of 'inside both ranges'."""
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from alohakit.hardware.rig import SafetyConfig, load_rig
+from alohakit.hardware.safety import GoalClamp, clamp_goal
+
+angles = st.floats(-10.0, 10.0, allow_nan=False)
+FOLLOWER = load_rig().arms["follower_left"]
+
+
+@settings(max_examples=300, deadline=None)
+@given(goal=st.lists(angles, min_size=7, max_size=7), present=st.lists(angles, min_size=7, max_size=7))
+def test_follower_clamp_holds_for_any_command(goal, present):
+    clamp = GoalClamp(FOLLOWER, SafetyConfig(max_step_deg=5.0, gripper_max_step_deg=10.0))
+    goal, present = np.array(goal), np.array(present)
+    out = clamp(goal, present)
+    lower = np.array([j.lower for j in FOLLOWER.joints])
+    upper = np.array([j.upper for j in FOLLOWER.joints])
+    step = np.radians([5.0] * 6 + [10.0])
+    # Inside the limits, always.
+    assert np.all(out >= lower) and np.all(out <= upper)
+    # Within the step of the present position wherever that is possible at all.
+    reachable = (present + step >= lower) & (present - step <= upper)
+    assert np.all(np.abs(out - present)[reachable] <= step[reachable] + 1e-12)
+    # A goal that already satisfies both is sent unchanged; nothing changes silently.
+    ok = (goal >= lower) & (goal <= upper) & (np.abs(goal - present) <= step)
+    np.testing.assert_array_equal(out[ok], goal[ok])
+    assert clamp.counts.total == int((~ok).sum())
+
+
+@settings(max_examples=200, deadline=None)
+@given(g=angles, p=angles, lo=angles, width=st.floats(0.01, 5.0), s=st.floats(0.0, 3.0))
+def test_clamp_is_the_nearest_point_of_both_ranges(g, p, lo, width, s):
+    hi = lo + width
+    out = float(clamp_goal(np.array([g]), np.array([p]), np.array([lo]), np.array([hi]), np.array([s]))[0])
+    a, b = max(lo, p - s), min(hi, p + s)
+    if a <= b:  # brute force: the point of [a, b] nearest to the goal
+        candidates = np.linspace(a, b, 2001)
+        nearest = candidates[np.argmin(np.abs(candidates - g))]
+        assert math.isclose(out, nearest, abs_tol=(b - a) / 2000 + 1e-9)
+    else:  # the limits win
+        assert lo <= out <= hi
+
+
+def test_step_zero_turns_the_step_clamp_off():
+    clamp = GoalClamp(FOLLOWER, SafetyConfig(max_step_deg=0.0, gripper_max_step_deg=0.0))
+    goal = np.array([1.0, 0.5, 0.5, 1.0, 1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(clamp(goal, np.zeros(7)), goal)
+    assert clamp.report() == ""
+    far = goal.copy()
+    far[1] = 3.0
+    out = clamp(far, np.zeros(7))
+    assert out[1] == FOLLOWER.joint("shoulder").upper
+    assert "shoulder 1 at the limit" in clamp.report()
