@@ -1,0 +1,244 @@
+"""The run directory a training writes, and loading a trained policy from it.
+
+Layout (docs/ARCHITECTURE.md, "Runs"):
+
+    RUN/config.json        {"policy": ACTConfig, "train": TrainConfig, "data": split and seeds}
+    RUN/stats.json         normalization stats (alohakit.data.stats)
+    RUN/best.safetensors   weights with the lowest validation loss
+    RUN/last.safetensors   weights at the last saved step
+    RUN/train_state.pt     optimizer, scheduler, step, RNG states, history: for --resume
+    RUN/tb/                TensorBoard scalars
+    RUN/loss.png           loss curves
+
+Weights are safetensors and configs JSON, so loading a run never unpickles code; the
+train state holds only tensors and plain containers and is read with weights_only=True.
+A checkpoint is always rebuilt from its own config.json (nanoGPT habit), never from the
+command line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import safe_open
+from safetensors.torch import load_model, save_model
+
+from alohakit.data.stats import Stats, load_stats, save_stats
+from alohakit.policies.config import ACTConfig
+
+CONFIG_FILE = "config.json"
+STATS_FILE = "stats.json"
+TRAIN_STATE_FILE = "train_state.pt"
+CHECKPOINTS = ("best", "last")
+
+
+@dataclass
+class RunInfo:
+    """What a run directory says about its training.
+
+    Attributes:
+        policy: The ACT config the weights were built with.
+        train: The training config (``TrainConfig`` as a dict).
+        data: ``dir``, the train/val episode file names (``train_episodes``,
+            ``val_episodes``) and their sim seeds (``train_seeds``, ``val_seeds``; None
+            for files without a seed), so evaluation can pick disjoint seeds.
+        stats: Normalization stats.
+    """
+
+    policy: ACTConfig
+    train: dict[str, Any]
+    data: dict[str, Any]
+    stats: Stats
+
+
+def _atomic(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp")
+
+
+def save_run(run_dir: str | os.PathLike, run: RunInfo) -> None:
+    """Write config.json and stats.json into `run_dir` (created if needed)."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config = {"policy": run.policy.to_dict(), "train": run.train, "data": run.data}
+    tmp = _atomic(run_dir / CONFIG_FILE)
+    tmp.write_text(json.dumps(config, indent=1))
+    os.replace(tmp, run_dir / CONFIG_FILE)
+    save_stats(run_dir / STATS_FILE, run.stats)
+
+
+def load_run(run_dir: str | os.PathLike) -> RunInfo:
+    """Read a run's config.json and stats.json.
+
+    Raises:
+        ValueError: the folder is not a run directory or its config is invalid.
+    """
+    run_dir = Path(run_dir)
+    config_path = run_dir / CONFIG_FILE
+    if not config_path.is_file() or not (run_dir / STATS_FILE).is_file():
+        raise ValueError(
+            f"{run_dir} is not a training run ({CONFIG_FILE} or {STATS_FILE} missing); pass the "
+            f"--out folder of `alohakit train`"
+        )
+    config = json.loads(config_path.read_text())
+    missing = {"policy", "train", "data"} - set(config)
+    if missing:
+        raise ValueError(f"{config_path}: lacks {sorted(missing)}; not written by alohakit train")
+    return RunInfo(
+        policy=ACTConfig.from_dict(config["policy"]),
+        train=config["train"],
+        data=config["data"],
+        stats=load_stats(run_dir / STATS_FILE),
+    )
+
+
+def check_stats_fit(cfg: ACTConfig, stats: Stats, where: str) -> None:
+    """Check that the stats' widths are the config's qpos, action and env_state sizes.
+
+    Raises:
+        ValueError: naming `where` (a run or data folder), the key and both sizes.
+    """
+    sizes = {"qpos": cfg.state_dim, "action": cfg.action_dim}
+    if cfg.env_state_dim:
+        sizes["env_state"] = cfg.env_state_dim
+    for key, size in sizes.items():
+        width = len(stats[key]["mean"]) if key in stats else 0
+        if width != size:
+            raise ValueError(
+                f"{where}: {key} has size {width} in the data but the policy config needs {size}; "
+                f"the checkpoint and the data come from different robots or tasks"
+            )
+
+
+def checkpoint_path(run_dir: str | os.PathLike, checkpoint: str) -> Path:
+    """RUN/<checkpoint>.safetensors for "best" or "last"."""
+    if checkpoint not in CHECKPOINTS:
+        raise ValueError(f"checkpoint must be one of {CHECKPOINTS}, got {checkpoint!r}")
+    return Path(run_dir) / f"{checkpoint}.safetensors"
+
+
+def save_weights(path: str | os.PathLike, model: torch.nn.Module) -> None:
+    """Model weights as safetensors, atomically."""
+    path = Path(path)
+    tmp = _atomic(path)
+    save_model(model, str(tmp))
+    os.replace(tmp, path)
+
+
+def load_weights(path: str | os.PathLike, model: torch.nn.Module) -> None:
+    """Load safetensors weights into `model`, which must have exactly their shapes.
+
+    Raises:
+        ValueError: the file is missing or its tensors do not fit the model (a checkpoint
+            of another config: other cameras, image size, action size or widths).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"checkpoint {path} does not exist; has the run saved it yet?")
+    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    with safe_open(str(path), framework="pt") as f:
+        stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+    wrong = [f"{k}: file {stored[k]} vs model {expected[k]}" for k in stored if k in expected
+             and stored[k] != expected[k]]
+    unexpected = sorted(set(stored) - set(expected))
+    if wrong or unexpected:
+        raise ValueError(
+            f"{path} does not fit the model of its config.json (a checkpoint of another run?): "
+            f"shape mismatches {wrong[:5]}, unexpected tensors {unexpected[:5]}"
+        )
+    load_model(model, str(path), strict=True)
+
+
+def save_train_state(path: str | os.PathLike, state: dict[str, Any]) -> None:
+    """torch.save of tensors and plain containers, atomically."""
+    path = Path(path)
+    tmp = _atomic(path)
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
+    """The train state written by `save_train_state` (weights_only: no code is unpickled).
+
+    Raises:
+        ValueError: the file is missing.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path} does not exist: the run has no saved train state to resume from")
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def resolve_device(device: str, local_rank: int = 0) -> torch.device:
+    """'auto' -> cuda (this process's GPU), else mps, else cpu; other names checked.
+
+    Raises:
+        ValueError: unknown device name. RuntimeError: the device is not available.
+    """
+    if device == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda", local_rank)
+        if torch.backends.mps.is_available():
+            return torch.device("mps")
+        return torch.device("cpu")
+    if device not in ("cpu", "cuda", "mps"):
+        raise ValueError(f"device must be one of auto, cpu, cuda, mps; got {device!r}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("--device cuda asked for but torch sees no CUDA GPU; use --device cpu or auto")
+    if device == "mps" and not torch.backends.mps.is_available():
+        raise RuntimeError("--device mps asked for but MPS is not available; use --device cpu or auto")
+    return torch.device("cuda", local_rank) if device == "cuda" else torch.device(device)
+
+
+def build_model(cfg: ACTConfig) -> torch.nn.Module:
+    """The ACT model of a stored config, for loading weights into.
+
+    The backbone weights file the run started from is not needed (nor read): the
+    checkpoint overwrites those weights.
+    """
+    from alohakit.policies.act import build_act
+
+    return build_act(dataclasses.replace(cfg, backbone_weights=None))
+
+
+def load_policy(
+    run_dir: str | os.PathLike,
+    checkpoint: str = "best",
+    temporal_ensemble_m: float | None = None,
+    query_every: int | None = None,
+    device: str = "cpu",
+    precision: str = "fp32",
+):
+    """A ready `ACTPolicy` from a run directory.
+
+    Args:
+        run_dir: The --out folder of `alohakit train`.
+        checkpoint: "best" (lowest validation loss) or "last".
+        temporal_ensemble_m: Ensembling weight m (REFERENCE section 3); None disables it.
+        query_every: Steps between policy queries without ensembling (None: chunk size).
+        device: "cpu", "cuda", "mps" or "auto".
+        precision: "fp32" or "bf16".
+
+    Raises:
+        ValueError: not a run directory, or a checkpoint that does not fit its config.
+    """
+    from alohakit.policies.act_policy import ACTPolicy
+
+    run = load_run(run_dir)
+    check_stats_fit(run.policy, run.stats, str(run_dir))
+    model = build_model(run.policy)
+    load_weights(checkpoint_path(run_dir, checkpoint), model)
+    return ACTPolicy(
+        model,
+        run.policy,
+        run.stats,
+        temporal_ensemble_m=temporal_ensemble_m,
+        query_every=query_every,
+        device=str(resolve_device(device)),
+        precision=precision,
+    )
