@@ -84,3 +84,93 @@ def test_rollout_seeds_are_consecutive_and_disjoint_from_training():
         ev.rollout_seeds(48, 5, training_seeds=range(50))
     with pytest.raises(ValueError, match="episodes must be"):
         ev.rollout_seeds(0, 0)
+
+
+# --- the machinery in the real sim ------------------------------------------------------
+# Policies are module-level classes so spawned workers can unpickle their factories.
+
+TASK = "transfer_cube"
+SEED = 7
+SMALL = dict(height=48, width=64)
+
+
+class ReplayPolicy:
+    """Replays a fixed action sequence, closed to nothing: the scripted episode's joint
+    targets for one seed, which succeed when the env is reset with that seed."""
+
+    def __init__(self, actions: np.ndarray):
+        self._actions = actions
+        self._t = 0
+
+    def reset(self) -> None:
+        self._t = 0
+
+    def select_action(self, obs) -> np.ndarray:
+        assert obs["qpos"].shape == (14,)
+        action = self._actions[min(self._t, len(self._actions) - 1)]
+        self._t += 1
+        return action
+
+
+@dataclass(frozen=True)
+class ReplayFactory:
+    task: str
+    seed: int
+    episode_len: int
+
+    def __call__(self) -> ReplayPolicy:
+        from alohakit.scripted import scripted_episode
+
+        episode, info = scripted_episode(self.task, self.seed, cameras=(), episode_len=self.episode_len)
+        assert info["success"], "the scripted demonstration itself failed; the test needs one that succeeds"
+        return ReplayPolicy(episode.action)
+
+
+class StandStill:
+    """Holds the start pose: never touches anything."""
+
+    def reset(self) -> None:
+        pass
+
+    def select_action(self, obs) -> np.ndarray:
+        return start_qpos()
+
+
+def test_replaying_the_scripted_actions_succeeds_and_standing_still_fails():
+    spec = ev.EnvSpec(TASK, episode_len=400, **SMALL)
+    (replay,) = ev.evaluate(ReplayFactory(TASK, SEED, 400), spec, [SEED])
+    assert replay.success and replay.max_reward == 4 and replay.steps == 400
+    assert replay.latencies_s.shape == (400,)
+    (still,) = ev.evaluate(StandStill, spec, [SEED])
+    assert not still.success and still.max_reward == 0 and still.episode_return == 0.0
+    # The return is the sum of per-step rewards: at most 4 per step, and a success
+    # holds reward 4 for a while after the hand-over.
+    assert 4 * 10 < replay.episode_return <= 4 * 400
+
+
+def test_parallel_rollouts_equal_serial_ones_and_videos_and_json(tmp_path):
+    import imageio.v3 as iio
+
+    # The replay of seed 7 run on seeds 7, 8, 9: success on 7, other object poses on the
+    # others, so the seeds give different outcomes that must match exactly.
+    spec = ev.EnvSpec(TASK, episode_len=250, **SMALL)
+    factory = ReplayFactory(TASK, SEED, 250)
+    seeds = [SEED, SEED + 1, SEED + 2]
+    serial = ev.evaluate(factory, spec, seeds, workers=1)
+    parallel = ev.evaluate(factory, spec, seeds, workers=2, video_dir=tmp_path / "v", videos=2)
+    key = [(r.seed, r.max_reward, r.episode_return, r.steps) for r in serial]
+    assert [(r.seed, r.max_reward, r.episode_return, r.steps) for r in parallel] == key
+    assert len({(r.max_reward, r.episode_return) for r in serial}) > 1, "seeds gave identical rollouts"
+
+    # Videos of the first two rollouts only: the top camera (the policy reads none), one
+    # frame per observation including the reset one.
+    assert [r.video is not None for r in parallel] == [True, True, False]
+    frames = iio.imread(parallel[0].video)
+    assert frames.shape == (251, SMALL["height"], SMALL["width"], 3)
+
+    results = ev.results_dict(TASK, parallel, {"workers": 2})
+    ev.write_results(tmp_path / "r.json", results)
+    loaded = json.loads((tmp_path / "r.json").read_text())
+    assert loaded["videos"] == [parallel[0].video, parallel[1].video]
+    assert [r["seed"] for r in loaded["rollouts"]] == seeds
+    assert loaded["successes"] == sum(r.success for r in serial)
