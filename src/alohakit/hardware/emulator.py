@@ -1,0 +1,623 @@
+"""A chain of emulated Dynamixel X series motors behind a pseudo-terminal.
+
+Lets the whole real-robot stack run without a robot: the host opens ``emu.port`` (the
+pty's slave device) with dynamixel-sdk/pyserial exactly as it would open a U2D2, and a
+background thread answers Protocol 2.0 (``hardware/protocol.py``) for every motor.
+
+What is emulated (REFERENCE section 4; the ROBOTIS e-manual for behaviour not listed there):
+
+* A control table per model with its EEPROM defaults; reads of any register, writes that
+  cover whole registers. Read-only registers and EEPROM writes with torque on are refused
+  with the access error; a Goal_Position outside [Min_Position, Max_Position] in position
+  mode gets the data limit error and is not applied.
+* Torque and operating modes. In the position modes (3, 4, 5) the position follows the goal
+  as a first-order lag with time constant ``time_constant_s`` in wall time; velocity mode
+  integrates Goal_Velocity; current and PWM modes hold still. Present_Velocity is the
+  lag's derivative; Present_Current (Present_Load on XL/XC models) is proportional to the
+  position error, clipped to Current_Limit (and Goal_Current in mode 5). Turning torque on
+  sets Goal_Position to the present position, so the motor does not jump.
+* Hardware errors: :meth:`trigger_overload` sets the overload bit, turns torque off and
+  puts the alert bit in every status packet; torque cannot be turned on again; only a
+  REBOOT clears it. A reboot answers first, then resets RAM to defaults and stays silent
+  for ``boot_s``.
+* Secondary_ID: a motor whose Secondary_ID names another ID obeys instructions sent to that
+  ID without answering (the shadow shoulder and elbow motors follow their masters).
+* Bus_Watchdog (units of 20 ms): once armed, if no instruction for the motor arrives within
+  the period, the motor stops: Goal_Position is frozen at the present position,
+  Bus_Watchdog reads -1, and writes of Goal_* registers get the data range error until the
+  host writes Bus_Watchdog = 0. Torque stays on. Any instruction that addresses the motor
+  (its ID, its Secondary_ID, broadcast, or its ID in a sync list) counts as communication.
+* Baud rate: a motor ignores packets when the host's port speed differs from its Baud_Rate
+  (on a real bus it would see garbage), which is what a wrong ``--baud`` looks like.
+* Faults on demand (:meth:`inject`): a dropped reply, a corrupt CRC, a late reply, a motor
+  that stops answering.
+
+Not emulated: Status_Return_Level (every instruction to one ID is answered), Drive_Mode,
+profiles, Homing_Offset, gravity (a motor with torque off stays where it is; tests move it
+with :meth:`set_position`). The wire time of every transaction is computed from the bytes
+and the baud rate (:attr:`transactions`) but not waited out: a pty is faster than a bus.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import select
+import termios
+import threading
+import time
+import tty
+from dataclasses import dataclass
+
+from alohakit.hardware.protocol import (
+    ALERT_BIT,
+    BROADCAST_ID,
+    Instruction,
+    Packet,
+    PacketError,
+    PacketReader,
+    StatusError,
+    encode_status,
+)
+from alohakit.hardware.registers import (
+    BAUD_RATES,
+    EEPROM_END,
+    MODEL_NUMBERS,
+    HardwareError,
+    OperatingMode,
+    Register,
+    control_table,
+    register,
+)
+
+log = logging.getLogger(__name__)
+
+FAULTS = ("drop_reply", "corrupt_crc", "late_reply", "silent")
+_TABLE_BYTES = 148  # the X series tables end with Present_Temperature at 146 (+ reserved)
+_TICKS_PER_TURN = 4096
+_VELOCITY_UNIT_RPM = 0.229
+_CURRENT_UNITS_PER_TICK = 0.5  # emulated stiffness: 100 ticks of error ~ 50 x 2.69 mA
+_LOAD_LIMIT = 1000  # Present_Load is in 0.1 % units
+_POSITION_MODES = (
+    OperatingMode.POSITION,
+    OperatingMode.EXTENDED_POSITION,
+    OperatingMode.CURRENT_BASED_POSITION,
+)
+_GOALS = ("Goal_PWM", "Goal_Current", "Goal_Velocity", "Goal_Position")
+
+#: Factory values (e-manual) that differ from 0; Baud_Rate and ID come from the emulator.
+_DEFAULTS = {
+    "Firmware_Version": 48,
+    "Return_Delay_Time": 250,  # 500 us; ALOHA sets 0
+    "Operating_Mode": int(OperatingMode.POSITION),
+    "Secondary_ID": 255,  # 255: none
+    "Protocol_Type": 2,
+    "Moving_Threshold": 10,
+    "Temperature_Limit": 80,
+    "Max_Voltage_Limit": 160,
+    "Min_Voltage_Limit": 95,
+    "PWM_Limit": 885,
+    "Velocity_Limit": 200,
+    "Max_Position": 4095,
+    "Shutdown": 52,  # overload, electrical shock, overheating
+    "Status_Return_Level": 2,
+    "Velocity_I_Gain": 1920,
+    "Velocity_P_Gain": 100,
+    "Position_P_Gain": 800,
+    "Goal_PWM": 885,
+    "Input_Voltage": 120,  # 12.0 V
+    "Present_Temperature": 35,
+}
+_CURRENT_LIMITS = {"XM430-W350": 1193, "XM540-W270": 2047}
+_MODES = {  # operating modes each model accepts
+    "XM430-W350": frozenset(OperatingMode),
+    "XM540-W270": frozenset(OperatingMode),
+    "XL430-W250": frozenset(OperatingMode) - {OperatingMode.CURRENT, OperatingMode.CURRENT_BASED_POSITION},
+    "XC430-W150": frozenset(OperatingMode) - {OperatingMode.CURRENT, OperatingMode.CURRENT_BASED_POSITION},
+}
+
+
+@dataclass(frozen=True)
+class Transaction:
+    """One instruction packet and its replies, as the bus would carry them."""
+
+    received_s: float  # time.monotonic() when the instruction arrived
+    instruction: int
+    motor_id: int  # the packet's ID (BROADCAST_ID for sync reads and writes)
+    bytes_in: int  # host -> motors
+    bytes_out: int  # motors -> host
+    replies: int
+    wire_s: float  # bytes at 10 bits each at the baud rate + each reply's return delay
+
+
+def bus_time_s(n_bytes_in: int, n_bytes_out: int, baudrate: int, return_delays_us: float = 0.0) -> float:
+    """Time a transaction occupies the bus: 10 bits per byte (start, 8 data, stop) each
+    way at ``baudrate``, plus the replying motors' total Return_Delay_Time in us."""
+    return (n_bytes_in + n_bytes_out) * 10 / baudrate + return_delays_us * 1e-6
+
+
+class _Motor:
+    """One motor: its control table bytes and its physical state."""
+
+    def __init__(self, motor_id: int, model: str, baud_value: int, time_constant_s: float, now: float):
+        self.model = model
+        self.table = control_table(model)
+        self.time_constant_s = time_constant_s
+        self.memory = bytearray(_TABLE_BYTES)
+        self.position = float(_TICKS_PER_TURN // 2)  # ticks; 2048 = 0 rad
+        self.velocity = 0.0  # ticks/s
+        self.updated_s = now
+        self.last_comm_s = now
+        self.booting_until_s = 0.0
+        self.set("Model_Number", MODEL_NUMBERS[model])
+        self.set("ID", motor_id)
+        self.set("Baud_Rate", baud_value)
+        for name, value in _DEFAULTS.items():
+            self.set(name, value)
+        if self.has("Current_Limit"):
+            self.set("Current_Limit", _CURRENT_LIMITS[model])
+        self.reset_ram()
+
+    def reg(self, name: str) -> Register:
+        return register(self.model, name)
+
+    def get(self, name: str) -> int:
+        r = self.reg(name)
+        return r.decode(self.memory[r.address : r.address + r.size])
+
+    def set(self, name: str, value: int) -> None:
+        r = self.reg(name)
+        self.memory[r.address : r.address + r.size] = r.encode(value)
+
+    def has(self, name: str) -> bool:
+        return name in self.table
+
+    @property
+    def motor_id(self) -> int:
+        return self.get("ID")
+
+    def reset_ram(self) -> None:
+        """RAM to power-on values (a reboot); EEPROM and the physical position stay."""
+        self.memory[EEPROM_END:] = bytes(_TABLE_BYTES - EEPROM_END)
+        for name, value in _DEFAULTS.items():
+            if self.reg(name).address >= EEPROM_END:
+                self.set(name, value)
+        if self.has("Goal_Current"):
+            self.set("Goal_Current", self.get("Current_Limit"))
+        self.set("Goal_Position", round(self.position))
+        self.velocity = 0.0
+        self._publish()
+
+    # --- physics -------------------------------------------------------------------------
+
+    def update(self, now: float) -> None:
+        """Advance the motor to ``now``; fire the bus watchdog at its deadline if it expired."""
+        watchdog = self.get("Bus_Watchdog")
+        if watchdog > 0:
+            deadline = self.last_comm_s + watchdog * 0.020
+            if now > deadline:
+                self._advance(max(deadline, self.updated_s))
+                self.set("Goal_Position", round(self.position))
+                self.set("Bus_Watchdog", -1)
+                log.info("emulated motor %d: bus watchdog fired, motor stopped", self.motor_id)
+        self._advance(now)
+
+    def _advance(self, now: float) -> None:
+        dt = max(0.0, now - self.updated_s)
+        self.updated_s = now
+        mode = self.get("Operating_Mode")
+        if not self.get("Torque_Enable") or mode not in (*_POSITION_MODES, OperatingMode.VELOCITY):
+            self.velocity = 0.0
+        elif mode == OperatingMode.VELOCITY:
+            self.velocity = self.get("Goal_Velocity") * _VELOCITY_UNIT_RPM * _TICKS_PER_TURN / 60
+            self.position += self.velocity * dt
+        else:
+            goal = self.get("Goal_Position")
+            # Exact first-order lag: x(t) = goal + (x0 - goal) exp(-t / tau).
+            self.position = goal + (self.position - goal) * math.exp(-dt / self.time_constant_s)
+            self.velocity = (goal - self.position) / self.time_constant_s
+        self._publish()
+
+    def _publish(self) -> None:
+        """Write the Present_* registers from the physical state."""
+        self.set("Present_Position", round(self.position))
+        velocity_units = round(self.velocity * 60 / _TICKS_PER_TURN / _VELOCITY_UNIT_RPM)
+        self.set("Present_Velocity", velocity_units)
+        self.set("Moving", int(abs(velocity_units) > self.get("Moving_Threshold")))
+        effort = 0.0
+        if self.get("Torque_Enable") and self.get("Operating_Mode") in _POSITION_MODES:
+            effort = (self.get("Goal_Position") - self.position) * _CURRENT_UNITS_PER_TICK
+        if self.has("Present_Current"):
+            limit = self.get("Current_Limit")
+            if self.get("Operating_Mode") == OperatingMode.CURRENT_BASED_POSITION:
+                limit = min(limit, abs(self.get("Goal_Current")))
+            self.set("Present_Current", round(max(-limit, min(limit, effort))))
+        else:
+            self.set("Present_Load", round(max(-_LOAD_LIMIT, min(_LOAD_LIMIT, effort))))
+        self.set("Realtime_Tick", int(self.updated_s * 1000) % 32768)
+
+    # --- instructions --------------------------------------------------------------------
+
+    @property
+    def error_byte(self) -> int:
+        return ALERT_BIT if self.get("Hardware_Error_Status") else 0
+
+    def read(self, address: int, length: int) -> tuple[int, bytes]:
+        if length == 0 or address + length > _TABLE_BYTES:
+            return StatusError.DATA_RANGE, b""
+        return 0, bytes(self.memory[address : address + length])
+
+    def split(self, address: int, data: bytes) -> list[tuple[Register, int]] | None:
+        """The registers a write covers with their values; None if not whole registers."""
+        regs = sorted(
+            (Register(n, a, s) for n, (a, s) in self.table.items() if address <= a < address + len(data)),
+            key=lambda r: r.address,
+        )
+        cursor = address
+        for r in regs:
+            if r.address != cursor:
+                return None
+            cursor += r.size
+        if not regs or cursor != address + len(data):
+            return None
+        return [(r, r.decode(data[r.address - address : r.address - address + r.size])) for r in regs]
+
+    def write(self, regs: list[tuple[Register, int]]) -> int:
+        """Apply a write (all or nothing); returns 0 or a StatusError number."""
+        for r, value in regs:
+            error = self._check(r, value)
+            if error:
+                return error
+        for r, value in regs:
+            self._apply(r, value)
+        return 0
+
+    def _check(self, r: Register, value: int) -> int:
+        if not r.writable or (r.eeprom and self.get("Torque_Enable")):
+            return StatusError.ACCESS
+        if r.name == "Operating_Mode" and value not in _MODES[self.model]:
+            return StatusError.DATA_RANGE
+        if r.name == "Baud_Rate" and value not in BAUD_RATES:
+            return StatusError.DATA_RANGE
+        if r.name in _GOALS and self.get("Bus_Watchdog") == -1:
+            return StatusError.DATA_RANGE
+        if (
+            r.name == "Goal_Position"
+            and self.get("Operating_Mode") == OperatingMode.POSITION
+            and not self.get("Min_Position") <= value <= self.get("Max_Position")
+        ):
+            return StatusError.DATA_LIMIT
+        return 0
+
+    def _apply(self, r: Register, value: int) -> None:
+        if r.name == "Torque_Enable":
+            if self.get("Hardware_Error_Status"):
+                return  # torque stays off until a reboot
+            if value and not self.get("Torque_Enable"):
+                self.set("Goal_Position", round(self.position))
+        self.set(r.name, value)
+        self._publish()
+
+    def overload(self) -> None:
+        self.set("Hardware_Error_Status", self.get("Hardware_Error_Status") | HardwareError.OVERLOAD)
+        self.set("Torque_Enable", 0)
+        self._publish()
+
+
+class MotorChainEmulator:
+    """Emulated motors on one pseudo-terminal; open :attr:`port` as the serial device.
+
+    Args:
+        motors: motor ID -> model name (``"XM430-W350"``, ``"XM540-W270"``,
+            ``"XL430-W250"``, ``"XC430-W150"``).
+        baudrate: the motors' Baud_Rate at start (a value of REFERENCE section 4).
+        secondary: shadow ID -> master ID; sets the shadow's Secondary_ID.
+        time_constant_s: the first-order lag of the position response.
+        late_reply_s: how late a "late_reply" fault answers; longer than the host's timeout
+            (dynamixel-sdk adds the packet's wire time to alohakit's 10 ms default).
+        boot_s: how long a motor stays silent after a REBOOT.
+        max_log: :attr:`writes` and :attr:`transactions` keep at most this many entries
+            (the oldest half is dropped when full), so a long session does not grow forever.
+
+    Attributes:
+        writes: (motor_id, register_name, value) for every register write received, in
+            order; a SYNC_WRITE logs one entry per listed motor.
+        transactions: a :class:`Transaction` per instruction packet received.
+    """
+
+    def __init__(
+        self,
+        motors: dict[int, str],
+        baudrate: int = 1_000_000,
+        secondary: dict[int, int] | None = None,
+        time_constant_s: float = 0.1,
+        late_reply_s: float = 0.015,
+        boot_s: float = 0.05,
+        max_log: int = 100_000,
+    ):
+        bauds = {bps: value for value, bps in BAUD_RATES.items()}
+        if baudrate not in bauds:
+            raise ValueError(f"baudrate {baudrate} is not a Dynamixel rate; choose from {sorted(bauds)}")
+        if not motors:
+            raise ValueError("an emulated chain needs at least one motor")
+        for motor_id, model in motors.items():
+            if not 0 <= motor_id <= 252:
+                raise ValueError(f"motor ID must be 0..252, got {motor_id}")
+            control_table(model)  # ValueError naming the known models
+        secondary = secondary or {}
+        for shadow, master in secondary.items():
+            if shadow not in motors:
+                raise ValueError(f"secondary: shadow ID {shadow} is not among the motors {sorted(motors)}")
+            if not 0 <= master <= 252 or master == shadow:
+                raise ValueError(f"secondary: master ID for {shadow} must be another ID 0..252, got {master}")
+        if time_constant_s <= 0:
+            raise ValueError(f"time_constant_s must be > 0, got {time_constant_s}")
+        self.baudrate = baudrate
+        self.late_reply_s = late_reply_s
+        self.boot_s = boot_s
+        self.max_log = max_log
+        now = time.monotonic()
+        self._motors = [_Motor(i, m, bauds[baudrate], time_constant_s, now) for i, m in sorted(motors.items())]
+        for motor in self._motors:
+            if motor.motor_id in secondary:
+                motor.set("Secondary_ID", secondary[motor.motor_id])
+        self.writes: list[tuple[int, str, int]] = []
+        self.transactions: list[Transaction] = []
+        self._faults: list[list] = []  # [fault, motor_id or None, remaining or None]
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._master = self._slave = -1
+        self.port = ""
+
+    # --- lifecycle -----------------------------------------------------------------------
+
+    def start(self) -> MotorChainEmulator:
+        """Open the pty and start answering. Returns self."""
+        if self._thread is not None:
+            raise RuntimeError("emulator already started")
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no line discipline: a byte pipe like a serial line
+        speed = getattr(termios, f"B{self.baudrate}", None)
+        if speed is not None:
+            attrs = termios.tcgetattr(self._slave)
+            attrs[4] = attrs[5] = speed
+            termios.tcsetattr(self._slave, termios.TCSANOW, attrs)
+        self.port = os.ttyname(self._slave)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._serve, name=f"dxl-emulator {self.port}", daemon=True)
+        self._thread.start()
+        log.info("emulating %d motors on %s", len(self._motors), self.port)
+        return self
+
+    def stop(self) -> None:
+        """Stop answering and close the pty."""
+        if self._thread is None:
+            return
+        self._stop.set()
+        self._thread.join()
+        self._thread = None
+        os.close(self._master)
+        os.close(self._slave)
+
+    def __enter__(self) -> MotorChainEmulator:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # --- control from tests and demos ----------------------------------------------------
+
+    def inject(self, fault: str, motor_id: int | None = None, count: int | None = None) -> None:
+        """Make the next reply (or replies) of a motor misbehave.
+
+        Args:
+            fault: ``"drop_reply"`` (act, but send nothing), ``"corrupt_crc"`` (reply with a
+                wrong CRC), ``"late_reply"`` (reply after ``late_reply_s``), ``"silent"``
+                (ignore everything, as if unplugged).
+            motor_id: the motor, or None for whichever motor replies next (for ``"silent"``:
+                all motors).
+            count: how many replies (packets for ``"silent"``) it affects; None means 1 for
+                the reply faults and until :meth:`clear_faults` for ``"silent"``.
+        """
+        if fault not in FAULTS:
+            raise ValueError(f"unknown fault {fault!r}; choose from {FAULTS}")
+        if motor_id is not None:
+            self._motor(motor_id)
+        if count is None:
+            count = None if fault == "silent" else 1
+        elif count < 1:
+            raise ValueError(f"count must be >= 1 or None, got {count}")
+        with self._lock:
+            self._faults.append([fault, motor_id, count])
+
+    def clear_faults(self) -> None:
+        with self._lock:
+            self._faults.clear()
+
+    def trigger_overload(self, motor_id: int) -> None:
+        """Overload shutdown: error bit set, torque off, alert in every status until REBOOT."""
+        with self._lock:
+            motor = self._motor(motor_id)
+            motor.update(time.monotonic())
+            motor.overload()
+
+    def register(self, motor_id: int, name: str) -> int:
+        """The emulated value of a register (brought up to date first)."""
+        with self._lock:
+            motor = self._motor(motor_id)
+            motor.update(time.monotonic())
+            return motor.get(name)
+
+    def set_position(self, motor_id: int, ticks: float) -> None:
+        """Move a motor by hand (an operator moving a leader arm with torque off)."""
+        with self._lock:
+            motor = self._motor(motor_id)
+            motor.update(time.monotonic())
+            motor.position = float(ticks)
+            motor._publish()
+
+    def bus_time_s(self, n_bytes_in: int, n_bytes_out: int, return_delays_us: float = 0.0) -> float:
+        """:func:`bus_time_s` at this chain's baud rate."""
+        return bus_time_s(n_bytes_in, n_bytes_out, self.baudrate, return_delays_us)
+
+    def _motor(self, motor_id: int) -> _Motor:
+        for motor in self._motors:
+            if motor.motor_id == motor_id:
+                return motor
+        raise ValueError(f"no emulated motor with ID {motor_id}; IDs: {[m.motor_id for m in self._motors]}")
+
+    # --- serving -------------------------------------------------------------------------
+
+    def _serve(self) -> None:
+        reader = PacketReader()
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self._master], [], [], 0.05)
+            if not ready:
+                continue
+            try:
+                data = os.read(self._master, 4096)
+            except OSError:  # the slave side went away
+                return
+            for raw, packet in reader.feed(data):
+                try:
+                    with self._lock:
+                        self._handle(raw, packet, time.monotonic())
+                except Exception:  # keep serving: one bad packet must not kill the chain
+                    log.exception("emulator failed on packet %s", raw.hex(" "))
+
+    def _host_baud_matches(self, motor: _Motor) -> bool:
+        speed = getattr(termios, f"B{BAUD_RATES[motor.get('Baud_Rate')]}", None)
+        return speed is None or termios.tcgetattr(self._slave)[4] == speed
+
+    def _listeners(self, target: int, now: float) -> list[tuple[_Motor, bool]]:
+        """Motors that act on a packet for ``target`` with whether each replies, brought up
+        to date; silent, booting and wrong-baud motors are left out."""
+        out = []
+        for motor in self._motors:
+            primary = motor.motor_id == target
+            if not (primary or motor.get("Secondary_ID") == target):
+                continue
+            if now < motor.booting_until_s or not self._host_baud_matches(motor) or self._silent(motor):
+                continue
+            motor.update(now)
+            motor.last_comm_s = now
+            out.append((motor, primary))
+        return out
+
+    def _silent(self, motor: _Motor) -> bool:
+        for fault in self._faults:
+            if fault[0] == "silent" and fault[1] in (None, motor.motor_id):
+                if fault[2] is not None:
+                    fault[2] -= 1
+                    if fault[2] == 0:
+                        self._faults.remove(fault)
+                return True
+        return False
+
+    def _take_fault(self, motor_id: int) -> str | None:
+        for fault in self._faults:
+            if fault[0] != "silent" and fault[1] in (None, motor_id):
+                fault[2] -= 1
+                if fault[2] == 0:
+                    self._faults.remove(fault)
+                return fault[0]
+        return None
+
+    def _handle(self, raw: bytes, packet: Packet | PacketError, now: float) -> None:
+        replies: list[tuple[_Motor, bytes]] = []
+        if isinstance(packet, PacketError):
+            # The motor sees its ID but a bad CRC: it answers with the CRC error number.
+            instruction, target = -1, raw[4]
+            for motor, primary in self._listeners(target, now) if target != BROADCAST_ID else []:
+                if primary:
+                    replies.append((motor, encode_status(target, StatusError.CRC | motor.error_byte)))
+        else:
+            instruction, target = packet.instruction, packet.motor_id
+            if instruction == Instruction.SYNC_READ:
+                replies = self._sync_read(packet.params, now)
+            elif instruction == Instruction.SYNC_WRITE:
+                self._sync_write(packet.params, now)
+            elif target == BROADCAST_ID and instruction == Instruction.PING:
+                for motor in self._motors:
+                    replies += [(m, self._answer(m, packet)) for m, p in self._listeners(motor.motor_id, now) if p]
+            else:
+                for motor, primary in self._listeners(target, now):
+                    reply = self._answer(motor, packet)
+                    if primary:
+                        replies.append((motor, reply))
+        self._send(replies, Transaction(now, instruction, target, len(raw), 0, 0, 0.0))
+
+    def _answer(self, motor: _Motor, packet: Packet) -> bytes:
+        """Carry out one instruction on one motor; return its status packet."""
+        motor_id, params = motor.motor_id, packet.params
+        if packet.instruction == Instruction.PING:
+            model = motor.get("Model_Number")
+            return encode_status(motor_id, motor.error_byte, bytes((model & 0xFF, model >> 8, motor.get("Firmware_Version"))))
+        if packet.instruction == Instruction.READ and len(params) == 4:
+            error, data = motor.read(int.from_bytes(params[:2], "little"), int.from_bytes(params[2:], "little"))
+            return encode_status(motor_id, error | motor.error_byte, data)
+        if packet.instruction == Instruction.WRITE and len(params) > 2:
+            error = self._write(motor, packet.motor_id, int.from_bytes(params[:2], "little"), params[2:])
+            return encode_status(motor_id, error | motor.error_byte)
+        if packet.instruction == Instruction.REBOOT:
+            reply = encode_status(motor_id, motor.error_byte)
+            motor.reset_ram()
+            motor.booting_until_s = time.monotonic() + self.boot_s
+            return reply
+        return encode_status(motor_id, StatusError.INSTRUCTION | motor.error_byte)
+
+    def _write(self, motor: _Motor, logged_id: int, address: int, data: bytes) -> int:
+        regs = motor.split(address, data)
+        if regs is None:
+            return StatusError.DATA_LENGTH
+        if motor.motor_id == logged_id:  # log what the host sent once, not per shadow
+            self._log(self.writes, [(logged_id, r.name, value) for r, value in regs])
+        return motor.write(regs)
+
+    def _sync_read(self, params: bytes, now: float) -> list[tuple[_Motor, bytes]]:
+        address, length = int.from_bytes(params[:2], "little"), int.from_bytes(params[2:4], "little")
+        replies = []
+        for motor_id in params[4:]:  # each answers in list order
+            for motor, primary in self._listeners(motor_id, now):
+                if primary:
+                    error, data = motor.read(address, length)
+                    replies.append((motor, encode_status(motor_id, error | motor.error_byte, data)))
+        return replies
+
+    def _sync_write(self, params: bytes, now: float) -> None:
+        address, length = int.from_bytes(params[:2], "little"), int.from_bytes(params[2:4], "little")
+        block = 1 + length
+        for start in range(4, len(params) - block + 1, block):
+            motor_id, data = params[start], params[start + 1 : start + block]
+            for motor, _ in self._listeners(motor_id, now):
+                self._write(motor, motor_id, address, data)
+
+    def _send(self, replies: list[tuple[_Motor, bytes]], record: Transaction) -> None:
+        sent = b""
+        n_replies = 0
+        delays_us = 0.0
+        for motor, reply in replies:
+            fault = self._take_fault(motor.motor_id)
+            if fault == "drop_reply":
+                continue
+            if fault == "corrupt_crc":
+                reply = reply[:-1] + bytes((reply[-1] ^ 0xFF,))
+            if fault == "late_reply":
+                time.sleep(self.late_reply_s)
+            os.write(self._master, reply)
+            sent += reply
+            n_replies += 1
+            delays_us += 2.0 * motor.get("Return_Delay_Time")  # units of 2 us
+        n_out = len(sent)
+        wire = self.bus_time_s(record.bytes_in, n_out, delays_us)
+        self._log(
+            self.transactions,
+            [Transaction(record.received_s, record.instruction, record.motor_id, record.bytes_in, n_out, n_replies, wire)],
+        )
+
+    def _log(self, log_list: list, entries: list) -> None:
+        log_list.extend(entries)
+        if len(log_list) > self.max_log:
+            del log_list[: len(log_list) // 2]
