@@ -10,6 +10,7 @@ Addresses 0..63 are EEPROM: the motor refuses writes there while torque is on.
 
 from __future__ import annotations
 
+import difflib
 import enum
 from dataclasses import dataclass
 
@@ -225,7 +226,9 @@ def register(model: int | str, name: str) -> Register:
     table = control_table(model)
     if name not in table:
         label = model_name(model) if isinstance(model, int) else model
-        raise ValueError(f"{label} has no register {name!r}; valid names: {', '.join(table)}")
+        close = difflib.get_close_matches(name, table, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(f"{label} has no register {name!r}{hint}; valid names: {', '.join(table)}")
     address, size = table[name]
     return Register(name, address, size)
 

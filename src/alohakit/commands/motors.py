@@ -1,0 +1,119 @@
+"""``alohakit motors``: find motors on a bus, read and write their registers by name.
+
+    alohakit motors scan   --port PORT [--baud 1000000] [--ids 0-252]
+    alohakit motors get    --port PORT --id N REGISTER
+    alohakit motors set    --port PORT --id N REGISTER VALUE
+    alohakit motors reboot --port PORT --id N
+
+``scan`` is the first thing to run when a motor "cannot be found": it lists every ID that
+answers a PING with its model and any hardware error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from alohakit.hardware.bus import DynamixelBus
+from alohakit.hardware.errors import MotorError, describe_hardware_error
+from alohakit.hardware.protocol import MAX_ID
+from alohakit.hardware.registers import MODEL_NAMES, register
+
+
+def parse_ids(text: str) -> list[int]:
+    """'0-252', '1-9', '1,2,5-7' -> sorted IDs (argparse type)."""
+    ids: set[int] = set()
+    try:
+        for part in text.split(","):
+            low, _, high = part.partition("-")
+            ids.update(range(int(low), int(high or low) + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"IDs look like 0-252 or 1,2,5-7; got {text!r}") from None
+    if not ids or min(ids) < 0 or max(ids) > MAX_ID:
+        raise argparse.ArgumentTypeError(f"IDs must lie in 0..{MAX_ID}; got {text!r}")
+    return sorted(ids)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    actions = parser.add_subparsers(dest="action", metavar="<action>", required=True)
+
+    def with_bus(name: str, help_text: str, motor: bool) -> argparse.ArgumentParser:
+        p = actions.add_parser(name, help=help_text, description=help_text)
+        p.add_argument("--port", required=True, help="serial device of the bus, e.g. /dev/ttyUSB0")
+        p.add_argument("--baud", type=int, default=1_000_000,
+                       help="baud rate (default 1000000, ALOHA's; new motors ship at 57600)")
+        p.add_argument("--timeout-ms", type=float, default=10.0,
+                       help="reply timeout beyond the wire time, per attempt (default 10)")
+        if motor:
+            p.add_argument("--id", type=int, required=True, help="motor ID (0-252)")
+        return p
+
+    scan = with_bus("scan", "list the IDs and models that answer a PING", motor=False)
+    scan.add_argument("--ids", type=parse_ids, default=list(range(MAX_ID + 1)),
+                      help="IDs to look for, e.g. 1-9 or 1,2,5-7 (default 0-252)")
+    get = with_bus("get", "read a register by name", motor=True)
+    get.add_argument("register", help="register name, e.g. Present_Position")
+    set_ = with_bus("set", "write a register by name", motor=True)
+    set_.add_argument("register", help="register name, e.g. Torque_Enable")
+    set_.add_argument("value", type=int, help="raw register value (integer)")
+    with_bus("reboot", "reboot a motor (clears an overload or other hardware error)", motor=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        with DynamixelBus(args.port, baudrate=args.baud, timeout_ms=args.timeout_ms) as bus:
+            return _ACTIONS[args.action](bus, args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (MotorError, ConnectionError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
+
+def _scan(bus: DynamixelBus, args) -> int:
+    found = bus.scan(args.ids)
+    if not found:
+        other = 57_600 if args.baud != 57_600 else 1_000_000  # factory rate / ALOHA's rate
+        print(
+            f"no motor answered on {args.port} at {args.baud} bps. Check the 12 V supply and the "
+            f"cable, then try --baud {other} and all IDs (--ids 0-252)."
+        )
+        return 1
+    print(f"{len(found)} motor(s) on {args.port} at {args.baud} bps:")
+    for motor_id, model in sorted(found.items()):
+        line = f"  ID {motor_id:3d}  {MODEL_NAMES.get(model, 'unknown model')} ({model})"
+        if model in MODEL_NAMES:
+            bits = bus.hardware_error(motor_id)
+            if bits:
+                line += f"  HARDWARE ERROR: {describe_hardware_error(bits)}; run `alohakit motors reboot`"
+        print(line)
+    return 0
+
+
+def _get(bus: DynamixelBus, args) -> int:
+    print(f"{args.register} = {bus.read(args.id, args.register)}")
+    return 0
+
+
+def _set(bus: DynamixelBus, args) -> int:
+    reg = register(bus.ping(args.id), args.register)  # ValueError listing names on a typo
+    if reg.eeprom and bus.read(args.id, "Torque_Enable"):
+        print(
+            f"error: {reg.name} is in EEPROM, which motor {args.id} only accepts with torque off. "
+            f"Torque off first: alohakit motors set --port {args.port} --id {args.id} Torque_Enable 0",
+            file=sys.stderr,
+        )
+        return 1
+    bus.write(args.id, reg.name, args.value)
+    print(f"{reg.name} <- {args.value}")
+    return 0
+
+
+def _reboot(bus: DynamixelBus, args) -> int:
+    bus.reboot(args.id)
+    print(f"motor {args.id} rebooted")
+    return 0
+
+
+_ACTIONS = {"scan": _scan, "get": _get, "set": _set, "reboot": _reboot}
