@@ -197,3 +197,14 @@ def test_records_with_the_real_scripted_pipeline(tmp_path):
         assert ef.image("top", 399).shape == (48, 64, 3)
         assert ef.env_state.shape == (400, 7)
         assert ef.attrs["max_reward"] == 4 and ef.attrs["seed"] == 0 and ef.attrs["fps"] == 50
+
+
+def test_settings_the_producer_rejects_do_not_pin_the_folder(tmp_path):
+    def reject(seed):
+        raise ValueError("unknown camera 'topp'")
+
+    with pytest.raises(ValueError, match="topp"):
+        record(tmp_path, CONFIG, workers=1, produce=reject, progress=False)
+    assert list(tmp_path.iterdir()) == []
+    record(tmp_path, RecordConfig(**{**CONFIG.__dict__, "height": 16}), workers=1, produce=synthetic_producer,
+           progress=False)

@@ -26,7 +26,7 @@ in a forked or spawned child, so one ``EpisodeFile`` can be handed to DataLoader
 from __future__ import annotations
 
 import os
-import tempfile
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -86,8 +86,9 @@ def write_episode(path: str | os.PathLike, episode: Episode, compression: str = 
                 f"episode attribute {key!r}={value!r} cannot be written to {path}: attributes "
                 f"must be scalars (bool, int, float, str) and not named {SIM_ATTR!r} or {COMPRESS_ATTR!r}"
             )
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    # A unique hidden name next to the target (os.replace must not cross file systems);
+    # not mkstemp, whose 0600 mode would stay on the renamed file.
+    tmp_name = path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
     try:
         with h5py.File(tmp_name, "w") as f:
             # Attributes in a fixed order so that equal episodes give byte-identical files.

@@ -224,8 +224,8 @@ def record(
                 name = None
             _add_attempt(manifest, result, name)
             _write_manifest(out, manifest)
-            bar.update(kept - bar.n)
             bar.set_postfix(successes=f"{manifest['successes']}/{manifest['attempts']}")
+            bar.update(kept - bar.n)
     finally:
         bar.close()
         if pool is not None:
@@ -295,9 +295,9 @@ def _open_manifest(out: Path, config: RecordConfig) -> dict[str, Any]:
                 f"{out} holds episode files but no {MANIFEST}, so it was not made by record-sim and cannot "
                 "be resumed; record into an empty or new folder"
             )
-        manifest = _new_manifest(config)
-        _write_manifest(out, manifest)
-        return manifest
+        # Written after the first attempt, so that settings the sim rejects (an unknown
+        # camera, say) do not pin the folder to them.
+        return _new_manifest(config)
     manifest = read_manifest(out)
     if manifest.get("format") != MANIFEST_FORMAT:
         raise ValueError(f"{path}: manifest format {manifest.get('format')!r} is not {MANIFEST_FORMAT}")
