@@ -39,7 +39,7 @@ def write_episodes():
     """Factory: write synthetic ACT-format episodes into a folder and return their paths."""
 
     def write(folder: Path, lengths: Sequence[int], cameras: Sequence[str] = ("top",),
-              image_hw: tuple[int, int] = (48, 64), env_state_dim: int = 0,
+              image_hw: tuple[int, int] = (48, 60), env_state_dim: int = 0,
               seed: int = 0) -> list[Path]:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)

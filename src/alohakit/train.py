@@ -127,12 +127,14 @@ class TrainResult:
         history: "train": [step, loss, l1, kl] per step; "val": [step, loss, l1, kl] per
             validation.
         best_val: Lowest validation loss (inf without validation).
+        model: The trained model (not DDP-wrapped), as saved in last.safetensors.
     """
 
     run_dir: Path
     step: int
     history: dict[str, list[list[float]]] = field(default_factory=dict)
     best_val: float = math.inf
+    model: torch.nn.Module | None = None
 
 
 def _constant(step: int) -> float:
@@ -446,7 +448,7 @@ def _train(policy: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dis
             save_weights(checkpoint_path(run_dir, "best"), core)
         writer.close()
         plot_losses(history, run_dir / "loss.png")
-    return TrainResult(run_dir=run_dir, step=step, history=history, best_val=best_val)
+    return TrainResult(run_dir=run_dir, step=step, history=history, best_val=best_val, model=core)
 
 
 def plot_losses(history: dict[str, list[list[float]]], path: str | os.PathLike) -> None:

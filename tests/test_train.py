@@ -1,0 +1,198 @@
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+import alohakit.train as train_module
+from alohakit.checkpoint import load_run
+from alohakit.cli import main as cli_main
+from alohakit.commands.train import parse_override
+from alohakit.data.hdf5 import EpisodeFile
+from alohakit.policies.act_policy import ACTPolicy
+from alohakit.policies.config import make_config
+from alohakit.train import TrainConfig, load_policy, train
+
+TINY = dict(d_model=32, n_heads=2, dim_feedforward=64, enc_layers=1, dec_layers=1, vae_enc_layers=1,
+            chunk_size=8, batch_size=8)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _image_policy(**kw):
+    return make_config("cpu", image_size=(32, 40), lr=1e-3, lr_backbone=1e-4, **{**TINY, **kw})
+
+
+def _state_policy(**kw):
+    return make_config("state", lr=3e-3, **{**TINY, **kw})
+
+
+def _cfg(data, steps, **kw):
+    return TrainConfig(data_dir=str(data), steps=steps, device="cpu", log_every=2, val_samples=16, **kw)
+
+
+def _obs(path, t=3):
+    ep = EpisodeFile(path)
+    return {"qpos": ep.qpos[t], "images": {c: ep.image(c, t) for c in ep.cameras},
+            "env_state": None if ep.env_state is None else ep.env_state[t]}
+
+
+def test_state_policy_learns_and_writes_the_run(tmp_path, write_episodes):
+    data = tmp_path / "data"
+    write_episodes(data, [40, 25, 60, 30, 45], cameras=(), env_state_dim=7, seed=100)
+    result = train(_state_policy(), _cfg(data, 250, val_every=25, seed=1), tmp_path / "run")
+    losses = np.asarray(result.history["train"])[:, 1]
+    assert len(losses) == 250
+    assert losses[-20:].mean() < 0.2 * losses[:20].mean()
+    assert result.history["val"][-1][1] < 0.5 * result.history["val"][0][1]
+    run = tmp_path / "run"
+    for name in ("config.json", "stats.json", "best.safetensors", "last.safetensors", "train_state.pt",
+                 "loss.png"):
+        assert (run / name).is_file(), name
+    assert any((run / "tb").iterdir())
+    info = load_run(run)
+    assert info.policy.env_state_dim == 7  # taken from the data
+    assert len(info.data["val_episodes"]) == 1 and len(info.data["train_episodes"]) == 4
+    names = [f"episode_{i}.hdf5" for i in range(5)]
+    seeds = dict(zip(info.data["train_episodes"] + info.data["val_episodes"],
+                     info.data["train_seeds"] + info.data["val_seeds"]))
+    assert seeds == {n: 100 + i for i, n in enumerate(names)}
+    assert json.loads((run / "config.json").read_text())["train"]["seed"] == 1
+
+
+def test_saved_checkpoint_gives_the_same_actions(tmp_path, write_episodes):
+    data = tmp_path / "data"
+    paths = write_episodes(data, [12, 12, 12], cameras=("top",))
+    policy = _image_policy()
+    result = train(policy, _cfg(data, 3, val_every=0), tmp_path / "run")
+    loaded = load_policy(tmp_path / "run", "last")
+    direct = ACTPolicy(result.model, policy, load_run(tmp_path / "run").stats)
+    obs = _obs(paths[0])
+    np.testing.assert_array_equal(loaded.select_action(obs), direct.select_action(obs))
+    # Without validation the best checkpoint is the last.
+    best, last = load_file(tmp_path / "run" / "best.safetensors"), load_file(tmp_path / "run" / "last.safetensors")
+    assert all(torch.equal(best[k], last[k]) for k in last)
+
+
+def test_ctrl_c_then_resume_logs_the_same_losses(tmp_path, write_episodes, monkeypatch):
+    data = tmp_path / "data"
+    write_episodes(data, [10, 14, 9, 12], cameras=("top",))
+    # Dropout on, frames read lazily by a worker process: RNG and data order must both resume.
+    policy = _image_policy(dropout=0.1)
+    cfg = _cfg(data, 6, val_every=4, memory_fraction=1e-12, num_workers=1)
+    full = train(policy, cfg, tmp_path / "full")
+
+    calls = {"n": 0}
+    real_loss = train_module.act_loss
+
+    def loss_then_ctrl_c(out, batch, pcfg):
+        calls["n"] += 1
+        if calls["n"] == 3:  # during the third step: the run must finish it, save and stop
+            signal.raise_signal(signal.SIGINT)
+        return real_loss(out, batch, pcfg)
+
+    monkeypatch.setattr(train_module, "act_loss", loss_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt, match="stopped at step 3"):
+        train(policy, cfg, tmp_path / "cut")
+    monkeypatch.setattr(train_module, "act_loss", real_loss)
+    assert torch.load(tmp_path / "cut" / "train_state.pt", weights_only=True)["step"] == 3
+    resumed = train(policy, cfg, tmp_path / "cut", resume=True)
+    assert resumed.history["train"] == full.history["train"]  # exact equality
+    assert resumed.history["val"] == full.history["val"]
+    a, b = load_file(tmp_path / "full" / "last.safetensors"), load_file(tmp_path / "cut" / "last.safetensors")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_cli_resume_and_mismatch_errors(tmp_path, write_episodes):
+    data = tmp_path / "data"
+    write_episodes(data, [9, 9, 9], cameras=("top", "angle"))
+    run = tmp_path / "run"
+    tiny = [f"--set={k}={v}" for k, v in TINY.items()] + ["--set=image_size=32,40", "--set=cameras=top,angle"]
+    base = ["train", "--data", str(data), "--out", str(run), "--device", "cpu", "--val-every", "2"]
+    assert cli_main(base + ["--steps", "2"] + tiny) == 0
+    with pytest.raises(ValueError, match="already holds a run"):
+        cli_main(base + ["--steps", "3"] + tiny)
+    # The run's own config is used on resume; conflicting options are refused.
+    assert cli_main(["train", "--out", str(run), "--steps", "3", "--resume", "--device", "cpu"]) == 0
+    assert torch.load(run / "train_state.pt", weights_only=True)["step"] == 3
+    with pytest.raises(ValueError, match=r"image_size: run \(32, 40\), now \(64, 64\)"):
+        cli_main(["train", "--out", str(run), "--steps", "4", "--resume", "--set", "image_size=64,64"])
+    with pytest.raises(ValueError, match="cameras: run"):
+        cli_main(["train", "--out", str(run), "--steps", "4", "--resume", "--set", "cameras=top"])
+    # Data without one of the run's cameras: the error names the file.
+    other = tmp_path / "other"
+    write_episodes(other, [9, 9, 9], cameras=("top",))
+    with pytest.raises(ValueError, match=r"episode_0\.hdf5: has no camera \['angle'\]"):
+        cli_main(["train", "--data", str(other), "--out", str(run), "--steps", "4", "--resume"])
+
+
+def test_checkpoint_of_another_config_is_refused(tmp_path, write_episodes):
+    data = tmp_path / "data"
+    write_episodes(data, [9, 9], cameras=(), env_state_dim=7)
+    train(_state_policy(), _cfg(data, 1, val_every=0, val_fraction=0.0), tmp_path / "a")
+    train(_state_policy(d_model=16), _cfg(data, 1, val_every=0, val_fraction=0.0), tmp_path / "b")
+    shutil.copy(tmp_path / "b" / "last.safetensors", tmp_path / "a" / "last.safetensors")
+    with pytest.raises(ValueError, match="does not fit the model"):
+        load_policy(tmp_path / "a", "last")
+    stats = json.loads((tmp_path / "b" / "stats.json").read_text())
+    stats["action"] = {"mean": [0.0] * 7, "std": [1.0] * 7}
+    (tmp_path / "b" / "stats.json").write_text(json.dumps(stats))
+    with pytest.raises(ValueError, match="action has size 7 in the data but the policy config needs 14"):
+        load_policy(tmp_path / "b")
+
+
+def test_parse_override_types_and_errors():
+    assert parse_override("cameras=top,angle") == ("cameras", ("top", "angle"))
+    assert parse_override("cameras=") == ("cameras", ())
+    assert parse_override("image_size=240x320") == ("image_size", (240, 320))
+    assert parse_override("use_vae=false") == ("use_vae", False)
+    assert parse_override("kl_weight=2.5") == ("kl_weight", 2.5)
+    assert parse_override("chunk_size=50") == ("chunk_size", 50)
+    assert parse_override("backbone_weights=none") == ("backbone_weights", None)
+    with pytest.raises(ValueError, match="chunk_size"):
+        parse_override("chunk_sise=50")
+    with pytest.raises(ValueError, match="chunk_size is int"):
+        parse_override("chunk_size=fifty")
+
+
+def test_ddp_two_processes_match_one_process(tmp_path, write_episodes):
+    data = tmp_path / "data"
+    write_episodes(data, [20, 30, 25, 15], cameras=(), env_state_dim=7)
+    # Dropout 0 and no CVAE sampling: the only randomness left is the data order, which
+    # both runs share; each rank takes half of every global batch of 8.
+    common = ["--data", str(data), "--steps", "6", "--device", "cpu", "--val-every", "3", "--preset", "state",
+              "--lr", "3e-3"] + [f"--set={k}={v}" for k, v in TINY.items()] + ["--set=dropout=0",
+                                                                           "--set=use_vae=false"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    subprocess.run([sys.executable, "-m", "alohakit", "train", "--out", str(tmp_path / "one"), *common],
+                   check=True, env=env, capture_output=True, timeout=300)
+    subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                    "-m", "alohakit", "train", "--out", str(tmp_path / "two"), *common],
+                   check=True, env=env, capture_output=True, timeout=300)
+    one, two = load_file(tmp_path / "one" / "last.safetensors"), load_file(tmp_path / "two" / "last.safetensors")
+    assert one.keys() == two.keys()
+    for k in one:
+        # Attention query/key parameters get near-zero gradients (softmax ignores a shift
+        # of the keys), which Adam scales up to steps of up to lr: their rounding noise
+        # (all-reduce vs one batch) moves them by a fraction of lr. Everything else agrees
+        # to float precision.
+        noisy = ".q_proj." in k or ".k_proj." in k
+        torch.testing.assert_close(two[k], one[k], rtol=0, atol=0.1 * 3e-3 * 6 if noisy else 1e-5, msg=k)
+    h1 = torch.load(tmp_path / "one" / "train_state.pt", weights_only=True)["history"]
+    h2 = torch.load(tmp_path / "two" / "train_state.pt", weights_only=True)["history"]
+    np.testing.assert_allclose(np.asarray(h2["train"]), np.asarray(h1["train"]), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(h2["val"]), np.asarray(h1["val"]), rtol=1e-5)
+    assert not any(Path(tmp_path / "two").glob(".*.tmp"))
