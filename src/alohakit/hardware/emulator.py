@@ -595,8 +595,9 @@ class MotorChainEmulator:
                 self._write(motor, motor_id, address, data)
 
     def _send(self, replies: list[tuple[_Motor, bytes]], record: Transaction) -> None:
-        sent = b""
-        n_replies = 0
+        # Decide every reply's fate and log the transaction before writing, so a host that
+        # has its replies always finds the record.
+        out: list[tuple[bytes, bool]] = []  # (bytes, late)
         delays_us = 0.0
         for motor, reply in replies:
             fault = self._take_fault(motor.motor_id)
@@ -604,18 +605,18 @@ class MotorChainEmulator:
                 continue
             if fault == "corrupt_crc":
                 reply = reply[:-1] + bytes((reply[-1] ^ 0xFF,))
-            if fault == "late_reply":
-                time.sleep(self.late_reply_s)
-            os.write(self._master, reply)
-            sent += reply
-            n_replies += 1
+            out.append((reply, fault == "late_reply"))
             delays_us += 2.0 * motor.get("Return_Delay_Time")  # units of 2 us
-        n_out = len(sent)
+        n_out = sum(len(reply) for reply, _ in out)
         wire = self.bus_time_s(record.bytes_in, n_out, delays_us)
         self._log(
             self.transactions,
-            [Transaction(record.received_s, record.instruction, record.motor_id, record.bytes_in, n_out, n_replies, wire)],
+            [Transaction(record.received_s, record.instruction, record.motor_id, record.bytes_in, n_out, len(out), wire)],
         )
+        for reply, late in out:
+            if late:
+                time.sleep(self.late_reply_s)
+            os.write(self._master, reply)
 
     def _log(self, log_list: list, entries: list) -> None:
         log_list.extend(entries)
