@@ -96,6 +96,7 @@ def test_a_reader_knowing_only_the_original_layout_loads_it(tmp_path, episode, c
         action = root["/action"][()]
         image_dict = {cam: root[f"/observations/images/{cam}"][()] for cam in ("top", "angle")}
         chunks = root["/observations/images/top"].chunks
+        stored_filter = root["/observations/images/top"].compression
         start_ts = 3
         frame = root["/observations/images/top"][start_ts]
         qpos_t = root["/observations/qpos"][start_ts]
@@ -107,6 +108,7 @@ def test_a_reader_knowing_only_the_original_layout_loads_it(tmp_path, episode, c
     np.testing.assert_array_equal(frame, episode.images["top"][start_ts])
     np.testing.assert_array_equal(qpos_t, episode.qpos[start_ts])
     assert chunks == (1, 12, 16, 3)
+    assert stored_filter == (None if compression == "none" else compression)
 
 
 def test_lazy_reader_fields(tmp_path, episode):

@@ -13,8 +13,8 @@ Extras that old readers ignore: the other scalar attributes (``task``, ``seed``,
 ``max_reward``, ``success``, ``fps``, ``alohakit_version``) and
 ``/observations/env_state`` (T, S) float32.
 
-Images may pass through an HDF5 filter (lzf or gzip), which every h5py reader decodes
-transparently. The reader also loads the act-plus-plus compressed layout:
+Images may pass through an HDF5 filter (gzip, the default, or lzf), which every h5py
+reader decodes transparently. The reader also loads the act-plus-plus compressed layout:
 ``attrs['compress'] = True``, each image dataset (T, padded_len) uint8 holding one JPEG per
 frame zero-padded to the longest, and ``/compress_len`` (n_cams, T).
 
@@ -49,10 +49,13 @@ ACTION_KEY = "/action"
 COMPRESS_LEN_KEY = "/compress_len"
 
 COMPRESSIONS = ("none", "lzf", "gzip")
-#: Chosen from benchmarks/bench_compression.py (README, "Recording"): lzf cuts a 400-step
-#: 480x640 episode from ~350 MB to a few percent of that at a small write cost and keeps a
-#: random frame cheap to read.
-DEFAULT_COMPRESSION = "lzf"
+#: Chosen with benchmarks/bench_compression.py (README, "Recording"): on a 400-step 480x640
+#: episode, gzip at level 1 writes ~10 MB instead of 369 MB, 1.6x smaller than lzf for about
+#: 1.25x its write time, reads a random frame as fast or faster, and unlike lzf (an h5py
+#: extra) is built into every HDF5 library. Level 4 (h5py's default) took twice as long to
+#: write for 20 % less size.
+DEFAULT_COMPRESSION = "gzip"
+GZIP_LEVEL = 1
 
 _FLOAT_DTYPE = np.float32  # the original ACT's datasets are h5py's default float32
 
@@ -71,7 +74,7 @@ def write_episode(path: str | os.PathLike, episode: Episode, compression: str = 
     Args:
         path: destination, conventionally ``episode_<i>.hdf5``.
         episode: the episode; float arrays are stored as float32.
-        compression: HDF5 filter for the images: "none", "lzf" or "gzip".
+        compression: HDF5 filter for the images: "none", "lzf" or "gzip" (deflate level 1).
 
     Raises:
         ValueError: unknown compression or an attribute that HDF5 cannot store as a scalar.
@@ -109,6 +112,7 @@ def write_episode(path: str | os.PathLike, episode: Episode, compression: str = 
                     data=frames,
                     chunks=(1, *frames.shape[1:]),  # one frame per chunk: random access
                     compression=None if compression == "none" else compression,
+                    compression_opts=GZIP_LEVEL if compression == "gzip" else None,
                 )
             _write_array(f, ACTION_KEY, episode.action)
         os.replace(tmp_name, path)
