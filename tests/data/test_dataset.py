@@ -71,7 +71,10 @@ def test_images_resized_with_inter_area_in_config_order(tmp_path, write_episodes
 
 def test_lazy_workers_match_in_memory(tmp_path, write_episodes):
     paths = write_episodes(tmp_path, [7, 11], cameras=("top",))
-    eager, _ = _dataset(paths, in_memory=True)
+    eager, stats = _dataset(paths, in_memory=True)
+    parallel = ChunkDataset(paths, cameras=("top",), image_size=(32, 40), chunk_size=8, stats=stats,
+                            use_env_state=False, in_memory=True, decode_workers=2)
+    assert torch.equal(parallel.__getitems__(range(18))["images"], eager.__getitems__(range(18))["images"])
     lazy, _ = _dataset(paths, in_memory=False)
     sampler = StepBatchSampler(len(lazy), batch_size=4, seed=3, steps=3)
     loader = DataLoader(lazy, batch_sampler=sampler, collate_fn=collate_batch, num_workers=2)

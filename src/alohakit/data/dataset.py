@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from torch.utils.data import Dataset, Sampler
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from alohakit.data.hdf5 import EpisodeFile
 from alohakit.data.stats import Stats, compute_stats, stats_arrays
@@ -32,6 +32,9 @@ logger = logging.getLogger(__name__)
 
 #: Default share of the available RAM that decoded images may take.
 DEFAULT_MEMORY_FRACTION = 0.5
+
+#: Above this many frames the in-memory decode runs in worker processes.
+PARALLEL_DECODE_FRAMES = 2000
 
 _EPISODE_NUMBER = re.compile(r"(\d+)")
 
@@ -194,6 +197,8 @@ class ChunkDataset(Dataset):
         stats: Normalization stats (`alohakit.data.stats`).
         use_env_state: Return env_state (the files must have it).
         in_memory: Decode all frames now and keep them; False reads frames per sample.
+        decode_workers: Processes decoding the episodes in parallel when in memory; None:
+            up to 8 for more than `PARALLEL_DECODE_FRAMES` frames, else 0 (this process).
     """
 
     def __init__(
@@ -206,6 +211,7 @@ class ChunkDataset(Dataset):
         stats: Stats,
         use_env_state: bool,
         in_memory: bool,
+        decode_workers: int | None = None,
     ) -> None:
         self.paths = [Path(p) for p in paths]
         self.cameras = tuple(cameras)
@@ -243,7 +249,7 @@ class ChunkDataset(Dataset):
         self._low_dim = {k: np.concatenate(v) for k, v in low_dim.items()}  # key -> (N, D)
         self._images: np.ndarray | None = None
         if in_memory and self.cameras:
-            self._images = self._decode_all()  # (N, n_cam, 3, H, W)
+            self._images = self._decode_all(decode_workers)  # (N, n_cam, 3, H, W)
 
     def __len__(self) -> int:
         return int(self.lengths.sum())
@@ -287,18 +293,42 @@ class ChunkDataset(Dataset):
                 out[b, c] = decode_frame(ep.image(cam, t), self.image_size)
         return out
 
-    def _decode_all(self) -> np.ndarray:
+    def _decode_all(self, workers: int | None) -> np.ndarray:
         height, width = self.image_size
         n_bytes = image_bytes(len(self), len(self.cameras), self.image_size)
-        logger.info("decoding %d frames x %d cameras into memory (%.2f GB)",
-                    len(self), len(self.cameras), n_bytes / 1e9)
+        if workers is None:
+            workers = min(8, os.cpu_count() or 1, len(self.paths)) if len(self) > PARALLEL_DECODE_FRAMES else 0
+        logger.info("decoding %d frames x %d cameras into memory (%.2f GB, %d worker processes)",
+                    len(self), len(self.cameras), n_bytes / 1e9, workers)
         out = np.empty((len(self), len(self.cameras), 3, height, width), dtype=np.uint8)
-        for ep, start, length in zip(self._files, self.starts, self.lengths):
-            with ep:
-                for t in range(int(length)):
-                    for c, cam in enumerate(self.cameras):
-                        out[start + t, c] = decode_frame(ep.image(cam, t), self.image_size)
+        # HDF5 decompression holds h5py's global lock, so threads would not help: one
+        # episode per worker process, returned through shared memory.
+        episodes = _EpisodeFrames(self._files, self.cameras, self.image_size)
+        loader = DataLoader(episodes, batch_size=None, num_workers=workers)
+        for episode, frames in enumerate(loader):
+            start = self.starts[episode]
+            out[start:start + len(frames)] = frames.numpy()
         return out
+
+
+class _EpisodeFrames(Dataset):
+    """All frames of one episode per item, decoded and resized: (T, n_cam, 3, H, W) uint8."""
+
+    def __init__(self, files: Sequence[EpisodeFile], cameras: tuple[str, ...], image_size: tuple[int, int]):
+        self.files, self.cameras, self.image_size = files, cameras, image_size
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, episode: int) -> torch.Tensor:
+        ep = self.files[episode]
+        height, width = self.image_size
+        out = np.empty((ep.length, len(self.cameras), 3, height, width), dtype=np.uint8)
+        with ep:
+            for t in range(ep.length):
+                for c, cam in enumerate(self.cameras):
+                    out[t, c] = decode_frame(ep.image(cam, t), self.image_size)
+        return torch.from_numpy(out)
 
 
 def collate_batch(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
