@@ -23,16 +23,16 @@ from typing import Any
 
 import tomli_w
 
+from alohakit.hardware.registers import BAUD_RATES, CONTROL_TABLES
 from alohakit.robot import ARM_JOINTS, ARMS, GripperCalibration
 
 ROLES = ("leader", "follower")
 SIDES = ARMS  # ("left", "right")
 #: The seven joints of one arm, in the 14-d layout's order (robot.py).
 JOINTS = (*ARM_JOINTS, "gripper")
-#: Motor models the rig may name (REFERENCE section 4, "Model numbers").
-MOTOR_MODELS = ("XM430-W350", "XL430-W250", "XM540-W270", "XC430-W150")
-#: Baud rates a Dynamixel X motor supports (Baud_Rate register values 0..7).
-BAUDRATES = (9600, 57_600, 115_200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
+#: Motor models the rig may name: those with a control table (hardware/registers.py).
+MOTOR_MODELS = tuple(CONTROL_TABLES)
+BAUDRATES = tuple(BAUD_RATES.values())
 #: Bus_Watchdog counts in units of 20 ms, 1..127 (REFERENCE section 4).
 WATCHDOG_UNIT_MS = 20
 #: The synthetic camera source (hardware/cameras.py) instead of a V4L2 device path.

@@ -4,18 +4,24 @@
 ``GoalClamp`` keeps each goal inside the joint limits and within a maximum step of the
 present position, and counts what it changed (nothing is changed silently: the teleop
 loop reports the counts). ``SafeStop`` is the one exit path on an unrecoverable error, a
-stale sensor or Ctrl-C: it holds the followers where they are, disarms nothing it cannot
-reach, and records what happened in one message.
+stale sensor or Ctrl-C: it holds every follower it can still reach where it is (the
+motors' Bus_Watchdog stops the others) and says what happened in one message. Every
+follower command goes through ``GuardedArm.command``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from alohakit.hardware.arm import Arm, ArmState
+from alohakit.hardware.cameras import StaleCameraError
+from alohakit.hardware.errors import MotorError
 from alohakit.hardware.rig import ArmSpec, SafetyConfig
 
 log = logging.getLogger(__name__)
@@ -83,3 +89,131 @@ class GoalClamp:
         parts = [f"{n} {int(lim)} at the limit, {int(st)} by step"
                  for n, lim, st in zip(names, self.counts.limit, self.counts.step) if lim or st]
         return f"{self.spec.name}: " + "; ".join(parts) if parts else ""
+
+
+class GuardedArm:
+    """An arm whose every command passes the clamps: the only way alohakit commands a
+    follower (leaders get the same limit clamps when the ceremony moves them).
+
+    Args:
+        arm: the arm.
+        safety: the rig's safety settings.
+    """
+
+    def __init__(self, arm: Arm, safety: SafetyConfig):
+        self.arm, self.safety = arm, safety
+        self.clamp = GoalClamp(arm.spec, safety)
+        self.follower = arm.spec.role == "follower"
+        self.state: ArmState | None = None
+        self.rearmed = 0  # times the watchdog had to be re-armed after a quiet spell
+        self._armed = False
+        self._last_command_s = 0.0
+
+    @property
+    def name(self) -> str:
+        return self.arm.name
+
+    def read(self) -> ArmState:
+        """Read the arm (full state for a follower, positions for a leader)."""
+        if self.follower:
+            self.state = self.arm.read_state()
+        else:
+            zeros = np.zeros(7)
+            self.state = ArmState(self.arm.read_positions(), zeros, zeros)
+        return self.state
+
+    def command(self, goal: np.ndarray) -> np.ndarray:
+        """Clamp a (7,) goal against the last read position and send it; returns what was
+        sent. Reads first if nothing has been read yet."""
+        present = (self.state or self.read()).position
+        sent = self.clamp(goal, present)
+        now = time.perf_counter()
+        if self._armed and now - self._last_command_s > self.safety.watchdog_ms / 1e3:
+            # The host went quiet for longer than the watchdog: the motors have stopped
+            # and refuse goals until it is cleared (REFERENCE section 4). Sync writes get
+            # no reply, so without this the goals would be dropped silently.
+            log.warning("%s: %.0f ms since the last command (watchdog %d ms); re-arming",
+                        self.name, (now - self._last_command_s) * 1e3, self.safety.watchdog_ms)
+            self.set_watchdog(False)
+            self.set_watchdog(True)
+            self.rearmed += 1
+        self.arm.write_goals(sent)
+        self._last_command_s = time.perf_counter()
+        return sent
+
+    def set_watchdog(self, armed: bool) -> None:
+        """Arm (the rig's watchdog_ms) or clear Bus_Watchdog on every joint. Writing 0
+        also clears a watchdog that fired, which otherwise blocks new goals."""
+        armed = armed and self.safety.watchdog_units > 0
+        self.arm.write(tuple(j.name for j in self.arm.spec.joints), "Bus_Watchdog",
+                       self.safety.watchdog_units if armed else 0)
+        self._armed = armed
+        self._last_command_s = time.perf_counter()
+
+    def hold(self) -> None:
+        """Make the present position the goal (raises if the arm cannot be reached)."""
+        self.arm.write_goals(self.arm.read_positions())
+
+
+class SafeStop(RuntimeError):
+    """A loop stopped and the followers were held; the message says what happened.
+
+    Attributes:
+        interrupted: True when the cause was Ctrl-C.
+    """
+
+    def __init__(self, message: str, interrupted: bool = False):
+        super().__init__(message)
+        self.interrupted = interrupted
+
+
+def describe_motor_error(error: MotorError, arms: list[GuardedArm]) -> str:
+    """A motor error with the arm and joint it came from."""
+    for g in arms:
+        spec = g.arm.spec
+        if spec.port == error.port:
+            joint = next((j.name for j in spec.joints if error.motor_id in j.ids), None)
+            where = f"{spec.name} {joint} (motor {error.motor_id})" if joint else spec.name
+            return f"{where}: {error}"
+    return str(error)
+
+
+def hold_all(arms: list[GuardedArm]) -> str:
+    """Hold every follower where it is; never raises. Returns what could be held."""
+    held, failed = [], []
+    for g in arms:
+        if not g.follower:
+            continue
+        try:
+            g.hold()
+            held.append(g.name)
+        except (MotorError, OSError) as e:  # that arm's bus is gone: its watchdog stops it
+            failed.append(g.name)
+            log.error("could not hold %s: %s", g.name, e)
+    parts = []
+    if held:
+        parts.append(f"holding position: {', '.join(held)}")
+    if failed:
+        parts.append(f"unreachable (stopped by their Bus_Watchdog if armed): {', '.join(failed)}")
+    return "; ".join(parts) or "no follower to hold"
+
+
+@contextlib.contextmanager
+def stop_safely(arms: list[GuardedArm]):
+    """Turn a motor error, a stale camera or Ctrl-C inside the block into a held robot and
+    one SafeStop saying what happened.
+
+    Raises:
+        SafeStop: from the original exception.
+    """
+    try:
+        yield
+    except KeyboardInterrupt as e:
+        held = hold_all(arms)
+        log.warning("Ctrl-C: stopped; %s", held)
+        raise SafeStop(f"stopped by Ctrl-C; {held}", interrupted=True) from e
+    except (MotorError, StaleCameraError) as e:
+        what = describe_motor_error(e, arms) if isinstance(e, MotorError) else str(e)
+        held = hold_all(arms)
+        log.error("safe stop: %s; %s", what, held)
+        raise SafeStop(f"safe stop: {what}; {held}") from e

@@ -1,0 +1,161 @@
+"""The opening and closing of a teleoperation session (REFERENCE section 4, "Opening
+ceremony"; issue 3 part 3).
+
+Opening: reboot the follower grippers (clears an overload shutdown), set the operating
+modes and the follower gripper current limit (EEPROM, so with torque off), torque on with
+the goal set to the present position (no jump), move all arms to the start pose along an
+interpolated path, the grippers to leader-mid / follower-closed, then release the leader
+grippers and wait for the operator to close both (or press a key); then release the
+leader arms. Closing an episode: leaders torque on where they are, follower grippers
+open. Closing the session: all arms to the rest pose, watchdog cleared.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+import numpy as np
+
+from alohakit.hardware.loop import DeadlineLoop
+from alohakit.hardware.registers import OperatingMode
+from alohakit.hardware.safety import GuardedArm
+from alohakit.robot import ARM_JOINTS, START_ARM_POSE
+
+log = logging.getLogger(__name__)
+
+START_MOVE_S = 1.5  # REFERENCE section 4
+GRIPPER_MOVE_S = 0.5
+REST_MOVE_S = 2.0
+SETTLE_S = 1.0  # at most this long after a move for clamped goals to arrive
+#: The arms' folded rest pose (the original ALOHA's sleep pose), 6 joints (rad).
+REST_ARM_POSE = (0.0, -1.7, 1.55, 0.12, 0.65, 0.0)
+
+GRIPPER = ("gripper",)
+
+
+def move(arms: list[GuardedArm], targets: list[np.ndarray], seconds: float) -> None:
+    """Move arms together from where they are to (7,) targets, linearly over ``seconds``
+    at 50 Hz; NaN entries in a target keep that joint where it is. Where the step clamp
+    held a goal back, the targets are then held for up to SETTLE_S more until every goal
+    sent is the target itself."""
+    starts = [g.read().position.copy() for g in arms]
+    ends = [np.where(np.isnan(t), s, t) for s, t in zip(starts, targets)]
+    steps = max(1, round(seconds * 50))
+    for n in DeadlineLoop(cycles=steps + round(SETTLE_S * 50)):
+        a = min(1.0, (n + 1) / steps)
+        reached = True
+        for g, s, e in zip(arms, starts, ends):
+            g.read()
+            goal = (1 - a) * s + a * e
+            reached &= bool(np.array_equal(g.command(goal), goal))
+        if a == 1.0 and reached:
+            return
+    log.warning("move did not reach its targets within %.1f s (step clamp); continuing",
+                seconds + SETTLE_S)
+
+
+def _pose(arm_pose, gripper=np.nan) -> np.ndarray:
+    return np.array([*arm_pose, gripper], dtype=np.float64)
+
+
+def reboot_grippers(followers: list[GuardedArm]) -> None:
+    """Reboot each follower gripper (clears an overload shutdown); returns once they
+    answer again."""
+    for g in followers:
+        g.arm.bus.reboot(g.arm.spec.gripper.master_id)
+
+
+def setup(leaders: list[GuardedArm], followers: list[GuardedArm], current_limit: int) -> None:
+    """Modes, gripper current limit, cleared watchdog, torque on without a jump."""
+    for g in [*leaders, *followers]:
+        g.arm.torque(False)
+    for g in followers:
+        g.arm.set_mode(OperatingMode.POSITION, ARM_JOINTS)
+        g.arm.set_mode(OperatingMode.CURRENT_BASED_POSITION, GRIPPER)
+        g.arm.write(GRIPPER, "Current_Limit", current_limit)
+        g.set_watchdog(False)
+    for g in leaders:
+        g.arm.set_mode(OperatingMode.POSITION, (*ARM_JOINTS, "gripper"))
+    for g in [*leaders, *followers]:
+        g.hold()
+        g.arm.torque(True)
+
+
+def wait_for_start(leaders: list[GuardedArm], start_requested: Callable[[], bool] | None = None,
+                   timeout_s: float | None = None) -> str:
+    """Wait until the operator closes both leader grippers below their gesture threshold
+    or ``start_requested()`` returns True.
+
+    Returns:
+        "gesture" or "key".
+
+    Raises:
+        TimeoutError: nothing happened within ``timeout_s``.
+    """
+    cycles = None if timeout_s is None else max(1, round(timeout_s * 50))
+    for _ in DeadlineLoop(cycles=cycles):
+        if start_requested is not None and start_requested():
+            return "key"
+        if all(gripper_closed(g) for g in leaders):
+            return "gesture"
+    raise TimeoutError(f"the operator did not close both leader grippers within {timeout_s} s")
+
+
+def gripper_closed(leader: GuardedArm) -> bool:
+    """The leader's gripper is closed past its gesture threshold (normalized, so a rig
+    whose gripper closes towards larger angles works too)."""
+    spec = leader.arm.spec
+    angle = leader.read().position[6]
+    cal = spec.gripper_joint
+    return bool(cal.normalize(angle) < cal.normalize(spec.gesture_closed_below))
+
+
+def opening(leaders: list[GuardedArm], followers: list[GuardedArm], current_limit: int,
+            start_requested: Callable[[], bool] | None = None,
+            timeout_s: float | None = None) -> str:
+    """The opening ceremony; returns how the operator started ("gesture" or "key").
+
+    Args:
+        leaders, followers: the arms (either list may be empty: the sim teleop has no
+            real followers, the real env no leaders).
+        current_limit: follower gripper Current_Limit.
+        start_requested: polled while waiting; True starts (a key press).
+        timeout_s: give up waiting for the operator after this long.
+    """
+    reboot_grippers(followers)
+    setup(leaders, followers, current_limit)
+    arms = [*leaders, *followers]
+    move(arms, [_pose(START_ARM_POSE)] * len(arms), START_MOVE_S)
+    grippers = [_pose(START_ARM_POSE, (g.arm.spec.gripper_joint.open + g.arm.spec.gripper_joint.close) / 2)
+                for g in leaders]
+    grippers += [_pose(START_ARM_POSE, g.arm.spec.gripper_joint.close) for g in followers]
+    move(arms, grippers, GRIPPER_MOVE_S)
+    how = "key"
+    if leaders:
+        for g in leaders:
+            g.arm.torque(False, GRIPPER)
+        how = wait_for_start(leaders, start_requested, timeout_s)
+        for g in leaders:
+            g.arm.torque(False, ARM_JOINTS)
+    log.info("opening done (started by %s)", how)
+    return how
+
+
+def end_episode(leaders: list[GuardedArm], followers: list[GuardedArm]) -> None:
+    """After an episode: leaders torque on where they are, follower grippers open."""
+    for g in leaders:
+        g.hold()
+        g.arm.torque(True)
+    opened = [_pose([np.nan] * 6, g.arm.spec.gripper_joint.open) for g in followers]
+    move(followers, opened, GRIPPER_MOVE_S)
+
+
+def closing(leaders: list[GuardedArm], followers: list[GuardedArm]) -> None:
+    """End of the session: leaders torque on, grippers open, all arms to the rest pose,
+    followers' watchdog cleared (torque stays on: the arms hold the rest pose)."""
+    end_episode(leaders, followers)
+    arms = [*leaders, *followers]
+    move(arms, [_pose(REST_ARM_POSE)] * len(arms), REST_MOVE_S)
+    for g in followers:
+        g.set_watchdog(False)

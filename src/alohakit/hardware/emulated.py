@@ -1,0 +1,150 @@
+"""An emulated rig: one motor-chain emulator per arm on its own pseudo-terminal, and a
+puppeteer that moves the emulated leader arms the way an operator would (issue 3 part
+11), so teleop, record and eval --rig run without a robot.
+
+The puppeteer watches the leaders' torque registers to follow the ceremony
+(hardware/ceremony.py): while the leader grippers are released and the arms still held,
+it closes both grippers (the start gesture); once the arms are released it plays a leader
+trajectory into the motors' positions (a scripted motion, or the actions of a recorded
+episode); while the leaders hold torque it leaves them to their goals.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+
+from alohakit.hardware.arm import radians_to_ticks
+from alohakit.hardware.emulator import MotorChainEmulator
+from alohakit.hardware.rig import SYNTHETIC_CAMERA, ArmSpec, RigConfig
+from alohakit.robot import DT, START_ARM_POSE
+
+log = logging.getLogger(__name__)
+
+#: A leader trajectory: time since the leaders were released (s) -> (14,) leader action
+#: (six joint angles and the normalized gripper per arm, left first).
+Trajectory = Callable[[float], np.ndarray]
+
+
+def emulator_for(spec: ArmSpec, **options) -> MotorChainEmulator:
+    """The emulated chain of one arm: every motor of the rig entry, shadows following
+    their master through Secondary_ID."""
+    shadows = {i: j.master_id for j in spec.joints for i in j.ids[1:]}
+    return MotorChainEmulator(spec.motor_models, baudrate=spec.baudrate, secondary=shadows, **options)
+
+
+def scripted_trajectory(amplitude: float = 0.25, period_s: float = 4.0) -> Trajectory:
+    """A smooth demonstration motion: every arm joint swings about the start pose, the
+    grippers open and close; the two arms move in opposite phase."""
+
+    def at(t: float) -> np.ndarray:
+        s = math.sin(2 * math.pi * t / period_s)
+        arms = []
+        for sign in (1.0, -1.0):
+            joints = [q + sign * amplitude * s * w for q, w in zip(START_ARM_POSE, (1, .5, .5, 1, 1, 1))]
+            arms += [*joints, 0.5 + 0.45 * math.cos(2 * math.pi * t / period_s)]
+        return np.array(arms)
+
+    return at
+
+
+def recorded_trajectory(actions: np.ndarray) -> Trajectory:
+    """Play a recorded (T, 14) action array at 50 Hz, holding its last step."""
+
+    def at(t: float) -> np.ndarray:
+        return actions[min(int(t / DT), len(actions) - 1)]
+
+    return at
+
+
+class LeaderPuppeteer:
+    """Moves emulated leader motors like an operator (see the module docstring).
+
+    Args:
+        leaders: (left, right) leader specs with their emulators.
+        trajectory: what to play once the leaders are released.
+    """
+
+    def __init__(self, leaders: list[tuple[ArmSpec, MotorChainEmulator]], trajectory: Trajectory):
+        self.leaders, self.trajectory = leaders, trajectory
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="leader-puppeteer", daemon=True)
+        self.released_s: float | None = None  # trajectory time while playing
+
+    def start(self) -> LeaderPuppeteer:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _state(self) -> str:
+        spec, emu = self.leaders[0]
+        arm_on = emu.register(spec.joints[0].master_id, "Torque_Enable")
+        gripper_on = emu.register(spec.gripper.master_id, "Torque_Enable")
+        if arm_on and not gripper_on:
+            return "gesture"
+        return "play" if not arm_on else "held"
+
+    def _set(self, spec: ArmSpec, emu: MotorChainEmulator, angles: np.ndarray) -> None:
+        ticks = radians_to_ticks(angles, np.array([j.direction for j in spec.joints]),
+                                 np.array([j.offset for j in spec.joints]))
+        for joint, tick in zip(spec.joints, ticks):
+            for motor in joint.ids:
+                emu.set_position(motor, float(tick))
+
+    def _run(self) -> None:
+        t = 0.0
+        while not self._stop.wait(DT):
+            state = self._state()
+            if state == "held":
+                self.released_s = None
+                continue
+            for k, (spec, emu) in enumerate(self.leaders):
+                if state == "gesture":
+                    closed = spec.gripper_joint.close
+                    emu.set_position(spec.gripper.master_id, float(radians_to_ticks(
+                        closed, spec.gripper.direction, spec.gripper.offset)))
+                    continue
+                action = self.trajectory(t)[7 * k : 7 * k + 7]
+                angles = action.copy()
+                angles[6] = spec.gripper_joint.unnormalize(action[6])
+                self._set(spec, emu, angles)
+            if state == "play":
+                self.released_s = t
+                t += DT
+            else:
+                t = 0.0
+
+
+@contextlib.contextmanager
+def emulated_rig(rig: RigConfig, trajectory: Trajectory | None = None, operator: bool = True,
+                 **options):
+    """Start an emulator per arm (and the puppeteer when there are two leaders) and yield
+    (rig pointing at the pseudo-terminals with synthetic cameras, {arm name: emulator}).
+
+    Args:
+        rig: the rig to emulate.
+        trajectory: the leaders' motion; None gives ``scripted_trajectory()``.
+        operator: start the puppeteer (False: the leaders move only by ``set_position``).
+        options: passed to each MotorChainEmulator (fault timing, time constant).
+    """
+    with contextlib.ExitStack() as stack:
+        emulators = {name: stack.enter_context(emulator_for(spec, **options))
+                     for name, spec in rig.arms.items()}
+        emulated = rig.with_ports({name: emu.port for name, emu in emulators.items()})
+        emulated = replace(emulated, name=f"{rig.name}_emulated",
+                           cameras={c: SYNTHETIC_CAMERA for c in rig.cameras}, source=None)
+        leaders = [(a, emulators[a.name]) for a in emulated.arms.values() if a.role == "leader"]
+        if operator and len(leaders) == 2:
+            leaders.sort(key=lambda pair: pair[0].side != "left")
+            puppeteer = LeaderPuppeteer(leaders, trajectory or scripted_trajectory()).start()
+            stack.callback(puppeteer.stop)
+        yield emulated, emulators

@@ -1,0 +1,110 @@
+"""Leader-to-follower teleoperation at 50 Hz (issue 3 part 4, REFERENCE section 4).
+
+Each cycle reads both followers (the observation), reads both leaders (the action: six
+joint angles one to one and the gripper as a normalized leader joint angle, REFERENCE
+section 4 "Recording"), and sends the followers the leader joints plus the gripper mapped
+through the two calibrations, every goal through the safety clamps. The deadline loop
+(hardware/loop.py) schedules each cycle from the start time.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from alohakit.hardware.loop import DeadlineLoop, LoopSummary
+from alohakit.hardware.rig import ArmSpec
+from alohakit.hardware.safety import ClampCounts, GuardedArm
+from alohakit.robot import leader_to_follower_gripper_joint
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TeleopSample:
+    """One cycle: the follower observation before the command and the leader action.
+
+    Attributes:
+        qpos, qvel, effort: (14,) follower state (gripper normalized, effort in mA).
+        action: (14,) leader joints, gripper as the normalized leader joint angle.
+        sent: (14,) joint goals sent to the followers (rad, gripper as a joint angle).
+    """
+
+    qpos: np.ndarray
+    qvel: np.ndarray
+    effort: np.ndarray
+    action: np.ndarray
+    sent: np.ndarray
+
+
+def leader_action(spec: ArmSpec, position: np.ndarray) -> np.ndarray:
+    """(7,) leader joint angles -> the arm's (7,) action slice (gripper normalized)."""
+    action = position.copy()
+    action[6] = spec.gripper_joint.normalize(position[6])
+    return action
+
+
+def follower_goal(leader: ArmSpec, follower: ArmSpec, position: np.ndarray) -> np.ndarray:
+    """(7,) leader joint angles -> (7,) follower joint goals: arm joints one to one, the
+    gripper through the normalized range of both calibrations."""
+    goal = position.copy()
+    goal[6] = leader_to_follower_gripper_joint(position[6], leader.gripper_joint, follower.gripper_joint)
+    return goal
+
+
+class Teleop:
+    """Leaders drive followers, side by side (left first, as in the 14-d layout).
+
+    Args:
+        leaders: (left, right) leader arms.
+        followers: (left, right) follower arms, watchdog armed by the caller.
+    """
+
+    def __init__(self, leaders: list[GuardedArm], followers: list[GuardedArm]):
+        if len(leaders) != len(followers):
+            raise ValueError(f"teleop pairs leaders with followers; got {len(leaders)} and {len(followers)}")
+        self.leaders, self.followers = leaders, followers
+        for f in followers:  # report the clamps of this session, not of the ceremony
+            f.clamp.counts = ClampCounts()
+
+    def step(self) -> TeleopSample:
+        """One cycle: read followers, read leaders, command followers."""
+        qpos, qvel, effort, action, sent = [], [], [], [], []
+        for leader, follower in zip(self.leaders, self.followers):
+            p, v, e = follower.arm.observe(follower.read())
+            lead = leader.arm.read_positions()
+            qpos.append(p), qvel.append(v), effort.append(e)
+            action.append(leader_action(leader.arm.spec, lead))
+            sent.append(follower.command(follower_goal(leader.arm.spec, follower.arm.spec, lead)))
+        return TeleopSample(*(np.concatenate(x) for x in (qpos, qvel, effort, action, sent)))
+
+    def clamp_report(self) -> str:
+        return "; ".join(r for r in (f.clamp.report() for f in self.followers) if r)
+
+
+def run_teleop(teleop: Teleop, cycles: int | None = None,
+               on_sample: Callable[[int, TeleopSample], bool | None] | None = None,
+               on_second: Callable[[LoopSummary], None] | None = None) -> LoopSummary:
+    """Run the teleop loop at 50 Hz on the deadline timer.
+
+    Args:
+        teleop: the arms.
+        cycles: stop after this many cycles (None: until ``on_sample`` returns True or
+            Ctrl-C).
+        on_sample: called with (cycle, sample) every cycle; True stops the loop.
+        on_second: called about once a second with the statistics of the last second.
+
+    Returns:
+        The statistics of the whole run.
+    """
+    loop = DeadlineLoop(cycles=cycles)
+    for n in loop:
+        sample = teleop.step()
+        if on_sample is not None and on_sample(n, sample):
+            loop.stop()
+        if on_second is not None and n and n % 50 == 0:
+            on_second(loop.stats.summary(last=51))
+    return loop.stats.summary()

@@ -1,0 +1,30 @@
+"""Shared fixtures: the shipped rig emulated on real pseudo-terminals."""
+
+import contextlib
+
+import pytest
+
+from alohakit.hardware.arm import open_arms
+from alohakit.hardware.emulated import emulated_rig
+from alohakit.hardware.rig import load_rig
+from alohakit.hardware.safety import GuardedArm
+
+
+@contextlib.contextmanager
+def guarded_rig(trajectory=None, timeout_ms=50, retries=3, **options):
+    """(emulated rig, {name: emulator}, [leader_l, leader_r], [follower_l, follower_r]).
+
+    The bus timeout is longer than the 10 ms default: the emulator threads share two
+    loaded cores with other work while the tests run.
+    """
+    with emulated_rig(load_rig(), trajectory, **options) as (rig, emus):
+        specs = [*rig.pair("leader"), *rig.pair("follower")]
+        with open_arms(specs, timeout_ms=timeout_ms, retries=retries) as arms:
+            g = [GuardedArm(a, rig.safety) for a in arms]
+            yield rig, emus, g[:2], g[2:]
+
+
+@pytest.fixture
+def rig4():
+    with guarded_rig() as r:
+        yield r

@@ -1,0 +1,116 @@
+"""The opening and closing ceremonies' exact register writes (REFERENCE section 4), on
+four emulated arms on pseudo-terminals."""
+
+import numpy as np
+import pytest
+
+from alohakit.hardware import ceremony
+from alohakit.hardware.arm import radians_to_ticks
+from alohakit.robot import START_ARM_POSE
+
+from conftest import guarded_rig
+
+MASTERS = [1, 2, 4, 6, 7, 8, 9]
+ARM = [1, 2, 4, 6, 7, 8]
+
+
+def _writes(emu, register=None, skip_goals=True):
+    """The emulator's write log; a write repeated at once is a bus retry (a reply that
+    came too late on the loaded test machine) and counted once."""
+    out = []
+    for w in emu.writes:
+        if (register is None or w[1] == register) and not (skip_goals and w[1] == "Goal_Position"):
+            if not out or out[-1] != w or w[1] == "Goal_Position":
+                out.append(w)
+    return out
+
+
+def _ticks(arm, angles):
+    return list(radians_to_ticks(np.asarray(angles), arm.direction, arm.offset))
+
+
+def test_opening_register_writes_exactly():
+    with guarded_rig() as (rig, emus, leaders, followers):
+        how = ceremony.opening(leaders, followers, current_limit=200, timeout_s=5)
+        assert how == "gesture"  # the emulated operator closed both leader grippers
+        for name in ("follower_left", "follower_right"):
+            emu = emus[name]
+            reboots = [t.motor_id for t in emu.transactions if t.instruction == 0x08]
+            assert reboots == [9]  # only the gripper, before anything was written
+            assert emu.transactions[[t.instruction for t in emu.transactions].index(0x08)].received_s \
+                < min(t.received_s for t in emu.transactions if t.instruction == 0x03)
+            expected = (
+                [(i, "Torque_Enable", 0) for i in MASTERS]
+                + [(i, "Operating_Mode", 3) for i in ARM] + [(9, "Operating_Mode", 5)]
+                + [(9, "Current_Limit", 200)]
+                + [(i, "Bus_Watchdog", 0) for i in MASTERS]
+                + [(i, "Torque_Enable", 1) for i in MASTERS]
+            )
+            assert _writes(emu) == expected
+            assert emu.register(9, "Current_Limit") == 200
+        for name in ("leader_left", "leader_right"):
+            expected = (
+                [(i, "Torque_Enable", 0) for i in MASTERS]
+                + [(i, "Operating_Mode", 3) for i in MASTERS]
+                + [(i, "Torque_Enable", 1) for i in MASTERS]
+                + [(9, "Torque_Enable", 0)]  # grippers released first: the start gesture
+                + [(i, "Torque_Enable", 0) for i in ARM]  # then the arms
+            )
+            assert _writes(emus[name]) == expected
+        for g in [*leaders, *followers]:
+            emu = emus[g.name]
+            goals = _writes(emu, "Goal_Position", skip_goals=False)
+            if g.follower:  # the hold before torque on: the present position, no jump
+                assert goals[:7] == [(i, "Goal_Position", 2048) for i in MASTERS]
+            # Torque on comes after the hold, then the interpolated path (~100 steps).
+            assert 90 <= len(goals) // 7 <= 110
+            cal = g.arm.spec.gripper_joint
+            gripper = (cal.open + cal.close) / 2 if g.arm.spec.role == "leader" else cal.close
+            final = [emu.register(i, "Goal_Position") for i in MASTERS]
+            assert final == _ticks(g.arm, [*START_ARM_POSE, gripper])
+            # Every goal on the way stayed inside the joint limits.
+            lo = _ticks(g.arm, [j.lower for j in g.arm.spec.joints])
+            hi = _ticks(g.arm, [j.upper for j in g.arm.spec.joints])
+            for motor, _, value in goals:
+                k = MASTERS.index(motor)
+                assert lo[k] <= value <= hi[k]
+
+
+def test_key_start_and_timeout():
+    with guarded_rig(operator=False) as (rig, emus, leaders, followers):
+        ceremony.setup(leaders, followers, 200)
+        assert ceremony.wait_for_start(leaders, start_requested=lambda: True) == "key"
+        with pytest.raises(TimeoutError, match="did not close both leader grippers"):
+            ceremony.wait_for_start(leaders, timeout_s=0.1)
+        # One gripper closed is not the gesture; both is.
+        for g in leaders:
+            g.arm.torque(False, ("gripper",))  # released, as in the opening
+        spec = leaders[0].arm.spec
+        closed = float(radians_to_ticks(spec.gripper_joint.close, 1, 0.0))
+        emus["leader_left"].set_position(9, closed)
+        with pytest.raises(TimeoutError):
+            ceremony.wait_for_start(leaders, timeout_s=0.1)
+        emus["leader_right"].set_position(9, closed)
+        assert ceremony.wait_for_start(leaders, timeout_s=0.5) == "gesture"
+
+
+def test_closing_register_writes():
+    with guarded_rig(operator=False) as (rig, emus, leaders, followers):
+        ceremony.setup(leaders, followers, 200)
+        for emu in emus.values():
+            emu.writes.clear()
+        ceremony.closing(leaders, followers)
+        for g in leaders:
+            assert _writes(emus[g.name]) == [(i, "Torque_Enable", 1) for i in MASTERS]
+        for g in followers:
+            emu = emus[g.name]
+            assert _writes(emu) == [(i, "Bus_Watchdog", 0) for i in MASTERS]
+            goals = _writes(emu, "Goal_Position", skip_goals=False)
+            grippers = [v for m, _, v in goals if m == 9]
+            cal = g.arm.spec.gripper_joint
+            assert _ticks(g.arm, [0] * 6 + [cal.open])[6] in grippers  # opened on the way
+        from alohakit.hardware.ceremony import REST_ARM_POSE
+
+        for g in [*leaders, *followers]:
+            final = [emus[g.name].register(i, "Goal_Position") for i in ARM]
+            assert final == _ticks(g.arm, [*REST_ARM_POSE, 0.0])[:6]
