@@ -78,7 +78,8 @@ class Backbone(nn.Module):
         x = images.float().div_(255.0)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        return (x - self.mean) / self.std
+        # to the weights' dtype: a bf16 inference copy takes bf16 input (autocast casts itself)
+        return ((x - self.mean) / self.std).to(self.body.conv1.weight.dtype)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """Features of a batch of images.

@@ -1,0 +1,74 @@
+"""Temporal ensembling of overlapping action chunks (paper Sec. IV-C, REFERENCE section 3).
+
+Queried every step, the policy has predicted step t in every chunk from steps
+s = max(0, t-k+1) .. t. The executed action is their weighted mean with weights
+w_i = exp(-m * i), i = 0 the oldest prediction. Since i = s - s_oldest and the
+normalization cancels a common factor, the weight of chunk s can be taken as
+exp(-m * (s - t)) for every chunk covering t: it only depends on the chunk's age.
+
+So the ensembler keeps, for each of the next k steps, a running weighted sum of the
+predictions and the sum of their weights in a ring buffer. Each step it ages all entries
+(multiply by e^m), adds the new chunk with weight 1 and pops the current step: O(k) work
+per step instead of re-weighting up to k stored chunks, and weights stay within
+e^(|m|(k-1)) of 1, so nothing overflows however long the episode.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class TemporalEnsembler:
+    """Online weighted average of all chunks that predicted the current step.
+
+    Args:
+        chunk_size: k, the length of every chunk.
+        action_dim: Size of one action.
+        m: Weight decay per step of age; w_i = exp(-m * i), i = 0 the oldest (m > 0 favours
+            old predictions, the paper's choice m = 0.01; m < 0 favours new ones).
+    """
+
+    def __init__(self, chunk_size: int, action_dim: int, m: float) -> None:
+        if chunk_size < 1:
+            raise ValueError(f"TemporalEnsembler chunk_size must be >= 1, got {chunk_size}")
+        if not math.isfinite(m):
+            raise ValueError(f"TemporalEnsembler m must be a finite number, got {m!r}")
+        self.chunk_size = chunk_size
+        self.m = m
+        self._age_factor = math.exp(m)  # ageing one step multiplies a weight by e^m
+        self._sums = np.zeros((chunk_size, action_dim))  # (k, A) weighted sums, ring over steps
+        self._weights = np.zeros(chunk_size)  # (k,) weight sums
+        self._t = 0
+
+    def reset(self) -> None:
+        """Start a new episode."""
+        self._sums[:] = 0.0
+        self._weights[:] = 0.0
+        self._t = 0
+
+    def update(self, chunk: np.ndarray) -> np.ndarray:
+        """Add the chunk predicted at the current step and return the action to execute.
+
+        Args:
+            chunk: (k, A) actions for steps t .. t+k-1.
+
+        Returns:
+            (A,) float64 ensembled action for step t; the ensembler then moves to t+1.
+        """
+        k = self.chunk_size
+        if chunk.shape != self._sums.shape:
+            raise ValueError(f"TemporalEnsembler expects chunks of shape {self._sums.shape}, got {chunk.shape}")
+        self._sums *= self._age_factor
+        self._weights *= self._age_factor
+        slots = (self._t + np.arange(k)) % k  # ring slot of steps t .. t+k-1
+        self._sums[slots] += chunk
+        self._weights[slots] += 1.0
+        now = self._t % k
+        action = self._sums[now] / self._weights[now]
+        # the slot is reused for step t+k, whose first prediction comes from chunk t+1
+        self._sums[now] = 0.0
+        self._weights[now] = 0.0
+        self._t += 1
+        return action

@@ -1,0 +1,94 @@
+"""The ResNet18 backbone: folded frozen batch norm, local weight files, feature sizes."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from safetensors.torch import save_file
+from torchvision.models import resnet18
+from torchvision.ops import FrozenBatchNorm2d
+
+from alohakit.policies.act_policy import fold_backbone
+from alohakit.policies.backbone import Backbone, build_backbone, feature_size
+
+
+def _randomize_batch_norms(backbone: Backbone, seed: int = 0) -> None:
+    g = torch.Generator().manual_seed(seed)
+    for module in backbone.modules():
+        if isinstance(module, FrozenBatchNorm2d):
+            c = module.weight.shape[0]
+            module.weight.copy_(torch.rand(c, generator=g) + 0.5)
+            module.bias.copy_(torch.randn(c, generator=g) * 0.1)
+            module.running_mean.copy_(torch.randn(c, generator=g) * 0.1)
+            module.running_var.copy_(torch.rand(c, generator=g) + 0.5)
+
+
+@pytest.fixture
+def images():
+    return torch.randint(0, 256, (2, 3, 64, 96), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+
+
+def _close(got: torch.Tensor, want: torch.Tensor) -> bool:
+    # relative to the norm: random untrained nets reach large activations, where an
+    # elementwise tolerance would flag plain fp32 rounding (measured ratios ~1e-6)
+    return bool((got - want).norm() <= 1e-5 * want.norm())
+
+
+def test_folded_batch_norm_equals_the_unfolded_modules(images):
+    torch.manual_seed(0)
+    backbone = Backbone(fold_batch_norm=True)
+    _randomize_batch_norms(backbone)
+    reference = Backbone(fold_batch_norm=False, channels_last=False)
+    reference.load_state_dict(backbone.state_dict())
+    folded = backbone(images)
+    expected = reference(images)
+    assert folded.shape == expected.shape == (2, 512, 2, 3)
+    assert _close(folded, expected)
+    # gradients reach the conv weights through the fold, as through the modules
+    folded.square().sum().backward()
+    expected.square().sum().backward()
+    for name in ("conv1", "layer1.0.conv1", "layer4.1.conv2"):
+        got = backbone.body.get_submodule(name).weight.grad
+        want = reference.body.get_submodule(name).weight.grad
+        assert _close(got, want), name
+
+
+def test_inference_fold_equals_the_training_fold(images):
+    torch.manual_seed(1)
+    backbone = Backbone()
+    _randomize_batch_norms(backbone, seed=1)
+    with torch.no_grad():
+        assert _close(fold_backbone(backbone)(images), backbone(images))
+
+
+@pytest.mark.parametrize("suffix", [".pth", ".safetensors"])
+def test_local_torchvision_weights_load(tmp_path, images, suffix):
+    source = resnet18(weights=None)
+    for name, buf in source.named_buffers():
+        if "running_mean" in name:
+            buf.normal_(0, 0.1)
+    state = source.state_dict()
+    path = tmp_path / f"resnet18{suffix}"
+    if suffix == ".pth":
+        torch.save(state, path)
+    else:
+        save_file({k: v.contiguous() for k, v in state.items()}, str(path))
+    backbone = build_backbone(str(path))
+    torch.testing.assert_close(backbone.body.layer3[1].conv2.weight, state["layer3.1.conv2.weight"])
+    torch.testing.assert_close(backbone.body.bn1.running_mean, state["bn1.running_mean"])
+
+
+def test_missing_or_foreign_weights_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        build_backbone(str(tmp_path / "nope.pth"))
+    path = tmp_path / "other.pth"
+    torch.save({"conv1.weight": torch.zeros(64, 3, 7, 7), "encoder.w": torch.zeros(3)}, path)
+    with pytest.raises(ValueError, match="is not a torchvision resnet18 state dict"):
+        build_backbone(str(path))
+
+
+@pytest.mark.parametrize("pixels", [32, 64, 100, 120, 160, 480, 640])
+def test_feature_size_matches_the_network(pixels):
+    with torch.no_grad():
+        out = Backbone()(torch.zeros(1, 3, pixels, 32, dtype=torch.uint8))
+    assert out.shape[2] == feature_size(pixels)
