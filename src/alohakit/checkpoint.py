@@ -29,6 +29,14 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_model, save_model
 
+from alohakit.data.dataset import (
+    EpisodeInfo,
+    check_episodes,
+    compute_dataset_stats,
+    list_episodes,
+    scan_episodes,
+    split_episodes,
+)
 from alohakit.data.stats import Stats, load_stats, save_stats
 from alohakit.policies.config import ACTConfig
 
@@ -115,6 +123,93 @@ def check_stats_fit(cfg: ACTConfig, stats: Stats, where: str) -> None:
             )
 
 
+#: Training settings a resumed run must keep, or its batches and losses would change.
+RESUME_FIXED = ("seed", "val_fraction", "val_samples", "grad_clip")
+
+
+@dataclass
+class PreparedRun:
+    """The data side of a run: its config fitted to the data, stats and episode split."""
+
+    policy: ACTConfig
+    stats: Stats
+    train_episodes: list[EpisodeInfo]
+    val_episodes: list[EpisodeInfo]
+
+
+def _fit_to_data(policy: ACTConfig, infos: list[EpisodeInfo]) -> ACTConfig:
+    """The state preset takes env_state_dim from the data (cube 7, insertion 14)."""
+    if policy.env_state_dim == 0:
+        return policy
+    sizes = {i.env_state_dim for i in infos}
+    if len(sizes) != 1 or 0 in sizes:
+        bad = next(i for i in infos if i.env_state_dim != max(sizes) or i.env_state_dim == 0)
+        raise ValueError(
+            f"{bad.path}: env_state size {bad.env_state_dim} (0 = absent), others {sorted(sizes)}; "
+            f"a policy with env_state needs sim episodes of one task that all record it"
+        )
+    return dataclasses.replace(policy, env_state_dim=sizes.pop())
+
+
+def prepare_run(policy: ACTConfig, train: dict[str, Any], run_dir: str | os.PathLike, resume: bool,
+                write: bool) -> PreparedRun:
+    """Split, stats and config of a new run (written when `write`), or those of the run
+    being resumed, checked against the data and the requested settings.
+
+    Args:
+        policy: The requested ACT config (env_state_dim is taken from the data).
+        train: The training config as a dict (``data_dir``, ``seed``, ``val_fraction``, ...).
+        run_dir: The run directory.
+        resume: Continue the run in `run_dir` rather than start one.
+        write: Write config.json and stats.json (rank 0 only).
+
+    Raises:
+        ValueError: the data lacks a camera or env_state, or its sizes do not fit the
+            config; on resume, settings that differ from the run's or missing episodes.
+    """
+    run_dir = Path(run_dir)
+    data_dir = train["data_dir"]
+    infos = scan_episodes(list_episodes(data_dir))
+    policy = _fit_to_data(policy, infos)
+    by_name = {i.path.name: i for i in infos}
+    if resume:
+        run = load_run(run_dir)
+        conflicts = [f"{k}: run {v!r}, now {getattr(policy, k)!r}" for k, v in
+                     dataclasses.asdict(run.policy).items() if k != "backbone_weights"
+                     and getattr(policy, k) != v]
+        conflicts += [f"{k}: run {run.train.get(k)!r}, now {train.get(k)!r}" for k in RESUME_FIXED
+                      if run.train.get(k) != train.get(k)]
+        if conflicts:
+            raise ValueError(
+                f"--resume of {run_dir}: the command asks for settings the run was not trained with "
+                f"({'; '.join(conflicts)}); drop those options (a run keeps its config) or train into a "
+                f"new --out folder"
+            )
+        missing = [n for n in run.data["train_episodes"] + run.data["val_episodes"] if n not in by_name]
+        if missing:
+            raise ValueError(f"--resume of {run_dir}: episodes {missing[:5]} are not in {data_dir}")
+        prepared = PreparedRun(run.policy, run.stats, [by_name[n] for n in run.data["train_episodes"]],
+                               [by_name[n] for n in run.data["val_episodes"]])
+    else:
+        train_paths, val_paths = split_episodes([i.path for i in infos], train["val_fraction"], train["seed"])
+        stats = compute_dataset_stats(train_paths, use_env_state=policy.env_state_dim > 0)
+        prepared = PreparedRun(policy, stats, [by_name[p.name] for p in train_paths],
+                               [by_name[p.name] for p in val_paths])
+    check_episodes(prepared.train_episodes + prepared.val_episodes, prepared.policy.cameras,
+                   prepared.policy.env_state_dim)
+    check_stats_fit(prepared.policy, prepared.stats, data_dir)
+    if write and not resume:
+        data = {
+            "dir": str(Path(data_dir).resolve()),
+            "train_episodes": [i.path.name for i in prepared.train_episodes],
+            "val_episodes": [i.path.name for i in prepared.val_episodes],
+            "train_seeds": [i.seed for i in prepared.train_episodes],
+            "val_seeds": [i.seed for i in prepared.val_episodes],
+        }
+        save_run(run_dir, RunInfo(policy=prepared.policy, train=train, data=data, stats=prepared.stats))
+    return prepared
+
+
 def checkpoint_path(run_dir: str | os.PathLike, checkpoint: str) -> Path:
     """RUN/<checkpoint>.safetensors for "best" or "last"."""
     if checkpoint not in CHECKPOINTS:
@@ -172,6 +267,34 @@ def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
     if not path.is_file():
         raise ValueError(f"{path} does not exist: the run has no saved train state to resume from")
     return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def plot_losses(history: dict[str, list[list[float]]], path: str | os.PathLike) -> None:
+    """Training loss per step (and its running mean) and validation loss, log scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    if history["train"]:
+        train = np.asarray(history["train"])  # (n, 4): step, loss, l1, kl
+        ax.plot(train[:, 0], train[:, 1], color="tab:blue", alpha=0.25, lw=0.8)
+        width = max(1, len(train) // 50)
+        smooth = np.convolve(train[:, 1], np.ones(width) / width, mode="valid")
+        ax.plot(train[width - 1:, 0], smooth, color="tab:blue", label=f"train (mean of {width})")
+    if history["val"]:
+        val = np.asarray(history["val"])
+        ax.plot(val[:, 0], val[:, 1], "o-", color="tab:orange", label="validation")
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss (L1 + kl_weight * KL)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def resolve_device(device: str, local_rank: int = 0) -> torch.device:

@@ -30,16 +30,16 @@ from torch.utils.data import DataLoader
 
 from alohakit.checkpoint import (
     TRAIN_STATE_FILE,
-    RunInfo,
+    PreparedRun,
     build_model,
-    check_stats_fit,
     checkpoint_path,
     load_policy,
     load_run,
     load_train_state,
     load_weights,
+    plot_losses,
+    prepare_run,
     resolve_device,
-    save_run,
     save_train_state,
     save_weights,
 )
@@ -48,13 +48,8 @@ from alohakit.data.dataset import (
     ChunkDataset,
     StepBatchSampler,
     available_memory_bytes,
-    check_episodes,
     collate_batch,
-    compute_dataset_stats,
     image_bytes,
-    list_episodes,
-    scan_episodes,
-    split_episodes,
 )
 from alohakit.policies.act import act_loss, build_act
 from alohakit.policies.config import ACTConfig
@@ -64,8 +59,6 @@ __all__ = ["TrainConfig", "TrainResult", "train", "load_policy", "load_run"]
 logger = logging.getLogger(__name__)
 
 PRECISIONS = ("fp32", "bf16")
-#: TrainConfig fields a resumed run must keep, or its batches and losses would change.
-_RESUME_FIXED = ("seed", "val_fraction", "val_samples", "grad_clip")
 
 
 @dataclass
@@ -194,74 +187,20 @@ class _StopRequest:
             signal.signal(signal.SIGINT, self._previous)
 
 
-def _fit_to_data(policy: ACTConfig, infos) -> ACTConfig:
-    """The state preset takes env_state_dim from the data (cube 7, insertion 14)."""
-    if policy.env_state_dim == 0:
-        return policy
-    sizes = {i.env_state_dim for i in infos}
-    if len(sizes) != 1 or 0 in sizes:
-        bad = next(i for i in infos if i.env_state_dim != max(sizes) or i.env_state_dim == 0)
-        raise ValueError(
-            f"{bad.path}: env_state size {bad.env_state_dim} (0 = absent), others {sorted(sizes)}; "
-            f"a policy with env_state needs sim episodes of one task that all record it"
-        )
-    return dataclasses.replace(policy, env_state_dim=sizes.pop())
-
-
-def _prepare_run(policy: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dist: _Dist):
-    """Split, stats and config of a new run, or those stored in the run being resumed."""
-    paths = list_episodes(cfg.data_dir)
-    infos = scan_episodes(paths)
-    policy = _fit_to_data(policy, infos)
-    if resume:
-        run = load_run(run_dir)
-        conflicts = [f"{k}: run {v!r}, now {getattr(policy, k)!r}" for k, v in
-                     dataclasses.asdict(run.policy).items() if k != "backbone_weights"
-                     and getattr(policy, k) != v]
-        conflicts += [f"{k}: run {run.train.get(k)!r}, now {getattr(cfg, k)!r}" for k in _RESUME_FIXED
-                      if run.train.get(k) != getattr(cfg, k)]
-        if conflicts:
-            raise ValueError(
-                f"--resume of {run_dir}: the command asks for settings the run was not trained with "
-                f"({'; '.join(conflicts)}); drop those options (a run keeps its config) or train into a "
-                f"new --out folder"
-            )
-        by_name = {p.name: p for p in paths}
-        missing = [n for n in run.data["train_episodes"] + run.data["val_episodes"] if n not in by_name]
-        if missing:
-            raise ValueError(f"--resume of {run_dir}: episodes {missing[:5]} are not in {cfg.data_dir}")
-        train_paths = [by_name[n] for n in run.data["train_episodes"]]
-        val_paths = [by_name[n] for n in run.data["val_episodes"]]
-        policy, stats = run.policy, run.stats
-    else:
-        train_paths, val_paths = split_episodes(paths, cfg.val_fraction, cfg.seed)
-        stats = compute_dataset_stats(train_paths, use_env_state=policy.env_state_dim > 0)
-    check_episodes(infos, policy.cameras, policy.env_state_dim)
-    check_stats_fit(policy, stats, cfg.data_dir)
-    if not resume and dist.main:
-        seed_of = {i.path: i.seed for i in infos}
-        data = {
-            "dir": str(Path(cfg.data_dir).resolve()),
-            "train_episodes": [p.name for p in train_paths],
-            "val_episodes": [p.name for p in val_paths],
-            "train_seeds": [seed_of[p] for p in train_paths],
-            "val_seeds": [seed_of[p] for p in val_paths],
-        }
-        save_run(run_dir, RunInfo(policy=policy, train=dataclasses.asdict(cfg), data=data, stats=stats))
-    return policy, stats, train_paths, val_paths
-
-
-def _datasets(policy: ACTConfig, cfg: TrainConfig, stats, train_paths, val_paths, dist: _Dist):
-    n_frames = sum(i.length for i in scan_episodes(train_paths + val_paths))
+def _datasets(run: PreparedRun, cfg: TrainConfig, dist: _Dist):
+    """Train and validation datasets; images held in memory if all of them fit the budget."""
+    policy = run.policy
+    n_frames = sum(i.length for i in run.train_episodes + run.val_episodes)
     needed = image_bytes(n_frames, len(policy.cameras), policy.image_size)
     budget = cfg.memory_fraction * available_memory_bytes() / dist.local_world_size
     in_memory = needed <= budget
     logger.info("images: %.2f GB decoded, budget %.2f GB per process: %s", needed / 1e9, budget / 1e9,
                 "held in memory" if in_memory else "read from the files by workers")
-    make = lambda paths: ChunkDataset(  # noqa: E731
-        paths, cameras=policy.cameras, image_size=policy.image_size, chunk_size=policy.chunk_size,
-        stats=stats, use_env_state=policy.env_state_dim > 0, in_memory=in_memory)
-    return make(train_paths), (make(val_paths) if val_paths else None), in_memory
+    make = lambda infos: ChunkDataset(  # noqa: E731
+        [i.path for i in infos], cameras=policy.cameras, image_size=policy.image_size,
+        chunk_size=policy.chunk_size, stats=run.stats, use_env_state=policy.env_state_dim > 0,
+        in_memory=in_memory)
+    return make(run.train_episodes), (make(run.val_episodes) if run.val_episodes else None), in_memory
 
 
 def _to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
@@ -343,8 +282,9 @@ def _train(policy: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dis
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
-    policy, stats, train_paths, val_paths = _prepare_run(policy, cfg, run_dir, resume, dist)
-    train_ds, val_ds, in_memory = _datasets(policy, cfg, stats, train_paths, val_paths, dist)
+    run = prepare_run(policy, dataclasses.asdict(cfg), run_dir, resume, write=dist.main)
+    policy = run.policy
+    train_ds, val_ds, in_memory = _datasets(run, cfg, dist)
 
     torch.manual_seed(cfg.seed)
     # On resume the init is overwritten, and the backbone file may be gone: do not read it.
@@ -449,34 +389,6 @@ def _train(policy: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dis
         writer.close()
         plot_losses(history, run_dir / "loss.png")
     return TrainResult(run_dir=run_dir, step=step, history=history, best_val=best_val, model=core)
-
-
-def plot_losses(history: dict[str, list[list[float]]], path: str | os.PathLike) -> None:
-    """Training loss per step (and its running mean) and validation loss, log scale."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    if history["train"]:
-        train = np.asarray(history["train"])  # (n, 4): step, loss, l1, kl
-        ax.plot(train[:, 0], train[:, 1], color="tab:blue", alpha=0.25, lw=0.8)
-        width = max(1, len(train) // 50)
-        smooth = np.convolve(train[:, 1], np.ones(width) / width, mode="valid")
-        ax.plot(train[width - 1:, 0], smooth, color="tab:blue", label=f"train (mean of {width})")
-    if history["val"]:
-        val = np.asarray(history["val"])
-        ax.plot(val[:, 0], val[:, 1], "o-", color="tab:orange", label="validation")
-    ax.set_yscale("log")
-    ax.set_xlabel("step")
-    ax.set_ylabel("loss (L1 + kl_weight * KL)")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def _stop_now(stop: _StopRequest, dist: _Dist, device: torch.device, step: int, cfg: TrainConfig) -> bool:
