@@ -49,4 +49,7 @@ assert {t for t, _ in ENV_IDS.values()} == set(TASK_CLASSES)
 for _env_id, (_task, _control) in ENV_IDS.items():
     if _env_id not in gym.registry:
         # No max_episode_steps: the env truncates itself at episode_len (400 by default).
-        gym.register(_env_id, entry_point=make_env, kwargs={"task": _task, "control": _control})
+        # The passive checker rejects the empty images Dict of cameras=() (physics only),
+        # which the contract allows.
+        gym.register(_env_id, entry_point=make_env, kwargs={"task": _task, "control": _control},
+                     disable_env_checker=True)

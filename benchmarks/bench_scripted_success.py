@@ -1,0 +1,56 @@
+"""Scripted-demonstration success after the joint-space replay, over seeded episodes.
+
+Physics only (no cameras). Prints per task: replay successes, mocap-rollout successes, the
+distribution of the highest reward stage, and the comparison with the issue's targets
+(>= 99% transfer cube, >= 95% insertion, of 200 seeded episodes on the pinned MuJoCo).
+
+    python benchmarks/bench_scripted_success.py --episodes 200
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import time
+
+import mujoco
+
+from alohakit.scripted import scripted_episode
+
+TARGETS = {"transfer_cube": 0.99, "insertion": 0.95}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=200, help="seeds 0..N-1 per task")
+    parser.add_argument("--tasks", nargs="+", default=list(TARGETS), choices=list(TARGETS),
+                        help="tasks to measure")
+    parser.add_argument("--first-seed", type=int, default=0, help="first seed")
+    args = parser.parse_args()
+    print(f"mujoco {mujoco.__version__}, seeds {args.first_seed}..{args.first_seed + args.episodes - 1}")
+    for task in args.tasks:
+        start = time.perf_counter()
+        replay_ok = mocap_ok = 0
+        stages = collections.Counter()
+        failed = []
+        for seed in range(args.first_seed, args.first_seed + args.episodes):
+            _, result = scripted_episode(task, seed, cameras=())
+            replay_ok += result["success"]
+            mocap_ok += result["mocap_success"]
+            stages[result["max_reward"]] += 1
+            if not result["success"]:
+                failed.append((seed, result["max_reward"], result["mocap_max_reward"]))
+        rate = replay_ok / args.episodes
+        verdict = "meets" if rate >= TARGETS[task] else "MISSES"
+        print(
+            f"{task}: replay success {replay_ok}/{args.episodes} = {rate:.1%} "
+            f"({verdict} the target {TARGETS[task]:.0%}); mocap rollout {mocap_ok}/{args.episodes}; "
+            f"replay max stage counts {dict(sorted(stages.items()))}; "
+            f"{time.perf_counter() - start:.0f} s"
+        )
+        if failed:
+            print(f"  failed (seed, replay max stage, mocap max stage): {failed}")
+
+
+if __name__ == "__main__":
+    main()

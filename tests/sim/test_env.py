@@ -1,0 +1,153 @@
+"""The sim env contract (docs/ARCHITECTURE.md, "Env"): observations, control in both modes,
+time limit, determinism, gymnasium registration."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from alohakit.robot import FOLLOWER_GRIPPER_POSITION, START_ARM_POSE, start_qpos
+from alohakit.sim import ENV_IDS, make_env
+
+
+@pytest.fixture(scope="module", params=["transfer_cube", "insertion"])
+def joint_env(request):
+    env = make_env(request.param, cameras=())
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module", params=["transfer_cube", "insertion"])
+def mocap_env(request):
+    env = make_env(request.param, control="mocap", cameras=())
+    yield env
+    env.close()
+
+
+def test_reset_observation_layout(joint_env):
+    obs, info = joint_env.reset(seed=0)
+    assert set(obs) == {"qpos", "qvel", "images", "env_state"}
+    assert obs["qpos"].shape == (14,) and obs["qpos"].dtype == np.float64
+    assert obs["qvel"].shape == (14,)
+    assert obs["images"] == {}
+    assert obs["env_state"].shape == ({"transfer_cube": 7, "insertion": 14}[joint_env.task_name],)
+    # Start pose; the gripper entry is the normalized start finger position.
+    np.testing.assert_allclose(obs["qpos"], start_qpos(), atol=1e-12)
+    np.testing.assert_array_equal(obs["qvel"], 0.0)
+    assert info == {"is_success": False, "max_reward": 0, "reward": 0}
+    assert joint_env.max_reward == 4 and joint_env.dt == 0.02 and joint_env.cameras == ()
+    assert obs in joint_env.observation_space
+
+
+def test_joint_control_tracks_targets(joint_env):
+    obs, _ = joint_env.reset(seed=0)
+    action = obs["qpos"].copy()
+    action[0] += 0.3  # left waist
+    action[7 + 2] -= 0.2  # right elbow
+    action[6], action[13] = 1.0, 0.0  # left open, right closed
+    for _ in range(50):
+        obs, reward, terminated, truncated, info = joint_env.step(action)
+    assert abs(obs["qpos"][0] - action[0]) < 0.02
+    assert abs(obs["qpos"][9] - action[9]) < 0.02
+    # Opening stops at the model's ctrlrange (0.057 m, about 0.98 normalized); closing
+    # stops where the two fingers meet (their start position, about 0.10).
+    assert obs["qpos"][6] == pytest.approx(FOLLOWER_GRIPPER_POSITION.normalize(0.057), abs=0.02)
+    assert obs["qpos"][13] == pytest.approx(start_qpos()[13], abs=0.01)
+    assert terminated is False and truncated is False
+
+
+def test_gripper_velocity_is_normalized(joint_env):
+    obs, _ = joint_env.reset(seed=0)
+    action = obs["qpos"].copy()
+    action[6] = 1.0
+    before = joint_env.data.qpos[joint_env._robot.gripper_qpos[0]]
+    obs, *_ = joint_env.step(action)
+    finger_vel = joint_env.data.qvel[joint_env._robot.gripper_dof[0]]
+    assert finger_vel > 0 and joint_env.data.qpos[joint_env._robot.gripper_qpos[0]] > before
+    assert obs["qvel"][6] == pytest.approx(finger_vel / FOLLOWER_GRIPPER_POSITION.span)
+
+
+def test_truncation_after_episode_len():
+    env = make_env("transfer_cube", cameras=(), episode_len=5)
+    obs, _ = env.reset(seed=0)
+    flags = [env.step(obs["qpos"])[2:4] for _ in range(5)]
+    assert flags == [(False, False)] * 4 + [(False, True)]
+    env.close()
+
+
+def test_bad_actions_and_arguments(joint_env, mocap_env):
+    joint_env.reset(seed=0)
+    with pytest.raises(ValueError, match="14 finite"):
+        joint_env.step(np.zeros(16))
+    with pytest.raises(ValueError, match="14 finite"):
+        joint_env.step(np.full(14, np.nan))
+    mocap_env.reset(seed=0)
+    with pytest.raises(ValueError, match="16 finite"):
+        mocap_env.step(np.zeros(14))
+    with pytest.raises(ValueError, match="unknown sim task"):
+        make_env("stack_cubes")
+    with pytest.raises(ValueError, match="unknown control"):
+        make_env("insertion", control="torque")
+    with pytest.raises(ValueError, match="unknown camera"):
+        make_env("insertion", cameras=("cam_high",))
+
+
+def test_same_seed_same_episode_bit_for_bit(joint_env):
+    rng = np.random.default_rng(0)
+    actions = np.tile(start_qpos(), (40, 1)) + rng.normal(0, 0.05, (40, 14))
+
+    def rollout(seed):
+        obs, _ = joint_env.reset(seed=seed)
+        trace = [np.concatenate([obs["qpos"], obs["qvel"], obs["env_state"]])]
+        for a in actions:
+            obs, *_ = joint_env.step(a)
+            trace.append(np.concatenate([obs["qpos"], obs["qvel"], obs["env_state"]]))
+        return np.stack(trace)
+
+    first, second = rollout(7), rollout(7)
+    np.testing.assert_array_equal(first, second)
+    assert not np.array_equal(first[:, -7:], rollout(8)[:, -7:])
+
+
+def test_mocap_start_targets_hold_the_arms_still(mocap_env):
+    obs0, _ = mocap_env.reset(seed=0)
+    start = mocap_env.mocap_pose()  # (2, 7)
+    action = np.concatenate([start[0], [0.0], start[1], [0.0]])
+    for _ in range(20):
+        obs, *_ = mocap_env.step(action)
+    # The targets satisfy the welds at the start pose, so the arms barely move.
+    np.testing.assert_allclose(obs["qpos"][[0, 1, 2, 7, 8, 9]], obs0["qpos"][[0, 1, 2, 7, 8, 9]], atol=0.02)
+
+
+def test_mocap_control_moves_the_gripper(mocap_env):
+    mocap_env.reset(seed=0)
+    start = mocap_env.mocap_pose()
+    gripper = mocap_env._robot.gripper_bodies
+    before = mocap_env.data.xpos[gripper].copy()  # (2, 3)
+    lift = np.array([0.0, 0.0, 0.05])
+    action = np.concatenate([start[0, :3] + lift, start[0, 3:], [1.0], start[1, :3] - lift, start[1, 3:], [1.0]])
+    for _ in range(40):
+        obs, *_ = mocap_env.step(action)
+    moved = mocap_env.data.xpos[gripper] - before
+    np.testing.assert_allclose(moved[0], lift, atol=0.005)
+    np.testing.assert_allclose(moved[1], -lift, atol=0.005)
+    assert obs["qpos"][6] > 0.8 and obs["qpos"][13] > 0.8  # grippers opened
+
+
+def test_start_arm_pose_is_the_shared_constant(mocap_env):
+    obs, _ = mocap_env.reset(seed=0)
+    np.testing.assert_allclose(obs["qpos"][:6], START_ARM_POSE, atol=1e-12)
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_registered_ids(env_id):
+    env = gym.make(env_id, cameras=())
+    obs, info = env.reset(seed=1)
+    action = obs["qpos"] if ENV_IDS[env_id][1] == "joint" else np.concatenate(
+        [np.r_[p, 0.0] for p in env.unwrapped.mocap_pose()]
+    )
+    obs, reward, terminated, truncated, info = env.step(action)
+    assert env.unwrapped.task_name == ENV_IDS[env_id][0]
+    assert set(info) == {"is_success", "max_reward", "reward"}
+    env.close()

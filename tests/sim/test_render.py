@@ -1,0 +1,64 @@
+"""Cameras: any subset at any resolution, rendered only when asked; fast vs stock."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from alohakit.sim import make_env
+
+ALL_CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist")
+
+
+def test_camera_subset_and_resolution():
+    env = make_env("insertion", cameras=("angle", "left_wrist"), height=36, width=52)
+    obs, _ = env.reset(seed=0)
+    assert list(obs["images"]) == ["angle", "left_wrist"]
+    for image in obs["images"].values():
+        assert image.shape == (36, 52, 3) and image.dtype == np.uint8
+    assert not np.array_equal(obs["images"]["angle"], obs["images"]["left_wrist"])
+    obs, *_ = env.step(obs["qpos"])
+    assert list(obs["images"]) == ["angle", "left_wrist"]
+    assert obs in env.observation_space
+    env.close()
+
+
+def test_every_camera_renders_a_scene():
+    env = make_env("transfer_cube", cameras=ALL_CAMERAS, height=24, width=32)
+    obs, _ = env.reset(seed=0)
+    for cam in ALL_CAMERAS:
+        assert obs["images"][cam].std() > 1.0, cam  # not a blank frame
+    env.close()
+
+
+def test_larger_than_default_buffer():
+    env = make_env("transfer_cube", cameras=("top",), height=720, width=960)
+    obs, _ = env.reset(seed=0)
+    assert obs["images"]["top"].shape == (720, 960, 3)
+    env.close()
+
+
+def test_images_follow_the_state_and_are_deterministic():
+    env = make_env("transfer_cube", cameras=("top",), height=48, width=64)
+    a = env.reset(seed=0)[0]["images"]["top"]
+    b = env.reset(seed=0)[0]["images"]["top"]
+    c = env.reset(seed=1)[0]["images"]["top"]  # the cube elsewhere
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    env.close()
+
+
+def test_fast_and_stock_settings():
+    fast = make_env("transfer_cube", cameras=("top",), height=96, width=128, render="fast")
+    stock = make_env("transfer_cube", cameras=("top",), height=96, width=128, render="stock")
+    assert fast.model.vis.quality.offsamples == 0 and fast.model.vis.quality.shadowsize == 0
+    assert stock.model.vis.quality.offsamples == 4 and stock.model.vis.quality.shadowsize == 4096
+    f, s = fast.reset(seed=0)[0]["images"]["top"], stock.reset(seed=0)[0]["images"]["top"]
+    # Same scene and camera, so mostly the same picture, but shadows and reflections only
+    # in stock.
+    diff = np.abs(f.astype(int) - s.astype(int)).mean(axis=2)
+    assert 0.0 < (diff > 10).mean() < 0.5
+    fast.close()
+    stock.close()
+    with pytest.raises(ValueError, match="render setting"):
+        make_env("transfer_cube", render="pretty")
