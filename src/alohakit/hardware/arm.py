@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from alohakit.hardware.bus import DynamixelBus
+from alohakit.hardware.errors import MotorCommError
 from alohakit.hardware.registers import MODEL_NAMES, OperatingMode
 from alohakit.hardware.rig import JOINTS, ArmSpec
 
@@ -133,8 +134,12 @@ class Arm:
             ValueError: a motor is another model than the rig says.
         """
         expected = self.spec.motor_models
-        found = self.bus.scan(sorted(expected))
-        missing = sorted(set(expected) - set(found))
+        found, missing = {}, []
+        for motor_id in sorted(expected):  # pings: fast when all answer, unlike a broadcast scan
+            try:
+                found[motor_id] = self.bus.ping(motor_id)
+            except MotorCommError:
+                missing.append(motor_id)
         if missing:
             raise ConnectionError(
                 f"arm {self.name} on {self.spec.port}: motors {missing} do not answer; check "
