@@ -163,12 +163,15 @@ class _Dist:
 
 
 class _StopRequest:
-    """Ctrl-C sets a flag that the loop reads after a finished step, so the saved state is
-    always a consistent step boundary; a second Ctrl-C interrupts at once."""
+    """Ctrl-C (SIGINT) or SIGTERM (torchrun passes Ctrl-C on as SIGTERM; clusters preempt
+    with it) sets a flag that the loop reads after a finished step, so the saved state is a
+    consistent step boundary; a second signal interrupts at once."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self) -> None:
         self.requested = False
-        self._previous = None
+        self._previous: dict[int, Any] = {}
 
     def _handle(self, signum, frame) -> None:
         if self.requested:
@@ -177,14 +180,14 @@ class _StopRequest:
 
     def __enter__(self) -> _StopRequest:
         try:
-            self._previous = signal.signal(signal.SIGINT, self._handle)
-        except ValueError:  # not the main thread: Ctrl-C cannot reach us anyway
-            self._previous = None
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        except ValueError:  # not the main thread: signals cannot reach us anyway
+            self._previous = {}
         return self
 
     def __exit__(self, *exc) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
 
 
 def _datasets(run: PreparedRun, cfg: TrainConfig, dist: _Dist):
@@ -379,6 +382,8 @@ def _train(policy: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dis
             if _stop_now(stop, dist, device, step, cfg):
                 save(step)
                 bar.close()
+                if writer is not None:
+                    writer.close()
                 raise KeyboardInterrupt(f"stopped at step {step}; continue with --resume")
     bar.close()
     if saved != step:

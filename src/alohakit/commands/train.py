@@ -7,6 +7,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+from alohakit.data.dataset import DEFAULT_MEMORY_FRACTION
 from alohakit.policies.config import PRESETS, ACTConfig, make_config
 
 _TRUE, _FALSE = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
@@ -39,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-fraction", type=float,
                         help="share of episodes held out for validation (default 0.2; 0: none)")
     parser.add_argument("--grad-clip", type=float, help="clip the gradient norm to this (default: no clip)")
+    parser.add_argument("--memory-fraction", type=float, default=DEFAULT_MEMORY_FRACTION,
+                        help="share of the available RAM the decoded images may take before frames "
+                        "are read from the files instead (default %(default)s)")
     parser.add_argument("--workers", type=int, help="DataLoader worker processes (default: 0 when the "
                         "images fit in memory, else up to 4)")
 
@@ -114,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         precision=args.precision,
         num_workers=args.workers,
+        memory_fraction=args.memory_fraction,
     )
     policy = _policy_config(args, stored)
     try:
