@@ -44,18 +44,6 @@ def _timed(fn, iterations: int) -> tuple[float, float, float]:
     return statistics.median(walls), float(np.percentile(walls, 99)), cpu
 
 
-def _record(emu: MotorChainEmulator, instruction: int, after: int):
-    """The first transaction of ``instruction`` logged after index ``after``; a sync write
-    has no reply, so the host is back before the emulator has logged it."""
-    deadline = time.monotonic() + 1.0
-    while time.monotonic() < deadline:
-        for record in emu.transactions[after:]:
-            if record.instruction == instruction:
-                return record
-        time.sleep(0.001)
-    raise RuntimeError(f"the emulator logged no instruction {instruction:#x}")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--iterations", type=int, default=300, help="timed calls per measurement")
@@ -67,16 +55,17 @@ def main() -> None:
         for delay in (250, 0):
             for motor_id in IDS:
                 bus.write(motor_id, "Return_Delay_Time", delay)
-            n = len(emu.transactions)
             bus.sync_read_span(IDS, "Present_Current", "Present_Position")
-            read = _record(emu, Instruction.SYNC_READ, n)
+            read = emu.transactions[-1]
+            assert read.instruction == Instruction.SYNC_READ and read.replies == len(IDS)
             print(
                 f"  sync read span 126..135, 9 motors, Return_Delay_Time {delay:3d}: "
                 f"{read.wire_s * 1e3:.3f} ms ({read.bytes_in} bytes out, {read.bytes_out} bytes back)"
             )
-        n = len(emu.transactions)
         bus.sync_write(MASTERS, "Goal_Position", np.full(len(MASTERS), 2048))
-        write = _record(emu, Instruction.SYNC_WRITE, n)
+        emu.drain()  # a sync write has no reply: wait until the emulator has logged it
+        write = emu.transactions[-1]
+        assert write.instruction == Instruction.SYNC_WRITE
         print(f"  sync write Goal_Position, 7 masters: {write.wire_s * 1e3:.3f} ms ({write.bytes_in} bytes)")
         cycle = read.wire_s + write.wire_s
         print(f"  per arm per 50 Hz cycle: {cycle * 1e3:.2f} ms of the {DT * 1e3:.0f} ms period ({cycle / DT:.0%})")

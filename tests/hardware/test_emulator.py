@@ -42,6 +42,16 @@ class Host:
             out += [packet for _, packet in reader.feed(self.ser.read(256))]
         return out
 
+    def raw(self, data: bytes, n_bytes: int, wait_s: float = 0.5) -> bytes:
+        """Write raw bytes; read until ``n_bytes`` came back or the deadline."""
+        self.ser.reset_input_buffer()
+        self.ser.write(data)
+        out = b""
+        deadline = time.monotonic() + wait_s
+        while len(out) < n_bytes and time.monotonic() < deadline:
+            out += self.ser.read(n_bytes - len(out))
+        return out
+
     def read(self, motor_id: int, name: str, model: str = "XM430-W350"):
         reg = register(model, name)
         (status,) = self.send(motor_id, Instruction.READ, _le(reg.address, 2) + _le(reg.size, 2))
@@ -59,7 +69,7 @@ class Host:
 @pytest.fixture
 def chain():
     motors = {1: "XM430-W350", 2: "XM430-W350", 3: "XM430-W350", 7: "XL430-W250"}
-    with MotorChainEmulator(motors, secondary={3: 2}) as emu:
+    with MotorChainEmulator(motors, secondary={3: 2}, boot_s=0.3) as emu:
         host = Host(emu.port)
         yield emu, host
         host.close()
@@ -68,9 +78,8 @@ def chain():
 def test_read_reply_is_the_e_manual_vector(chain):
     emu, host = chain
     emu.set_position(1, 166)
-    host.ser.write(bytes.fromhex("FF FF FD 00 01 07 00 02 84 00 04 00 1D 15"))
-    time.sleep(0.05)
-    assert host.ser.read(100) == bytes.fromhex("FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0")
+    reply = host.raw(bytes.fromhex("FF FF FD 00 01 07 00 02 84 00 04 00 1D 15"), 15)
+    assert reply == bytes.fromhex("FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0")
 
 
 @pytest.mark.parametrize("model, number", [("XM430-W350", 1020), ("XL430-W250", 1060), ("XM540-W270", 1120), ("XC430-W150", 1070)])
@@ -106,10 +115,11 @@ def test_first_order_response_to_a_goal():
         t1 = time.monotonic()
         time.sleep(0.1)
         before = time.monotonic()
-        position = emu.register(1, "Present_Position")
-        velocity = emu.register(1, "Present_Velocity")
+        (status,) = host.send(1, Instruction.READ, _le(128, 2) + _le(8, 2))  # velocity and position, one update
         after = time.monotonic()
         host.close()
+    velocity = int.from_bytes(status.params[:4], "little", signed=True)
+    position = int.from_bytes(status.params[4:], "little", signed=True)
 
     def expected(t):  # the goal was applied somewhere in [t0, t1]
         return 3048 - 1000 * math.exp(-t / tau)
@@ -170,8 +180,8 @@ def test_writes_are_logged_including_each_motor_of_a_sync_write(chain):
     emu, host = chain
     host.write(1, "Torque_Enable", 1)
     params = _le(116, 2) + _le(4, 2) + bytes([1]) + _le(1000, 4) + bytes([2]) + _le(-5, 4, signed=True)
-    assert host.send(BROADCAST_ID, Instruction.SYNC_WRITE, params, replies=0, wait_s=0.05) == []
-    time.sleep(0.02)
+    assert host.send(BROADCAST_ID, Instruction.SYNC_WRITE, params, replies=0, wait_s=0) == []
+    emu.drain()  # no reply to wait for
     assert emu.writes == [(1, "Torque_Enable", 1), (1, "Goal_Position", 1000), (2, "Goal_Position", -5)]
     assert emu.register(1, "Goal_Position") == 1000
     assert emu.register(2, "Goal_Position") == 2048  # logged as received, refused: below Min_Position
@@ -201,8 +211,8 @@ def test_overload_alerts_until_reboot(chain):
     assert host.read(2, "Hardware_Error_Status") == (0, 0)  # the others are fine
     (status,) = host.send(1, Instruction.REBOOT)
     assert status.error == ALERT_BIT  # answered before rebooting
-    assert host.send(1, Instruction.PING, wait_s=0.02) == []  # booting (boot_s = 0.05)
-    time.sleep(0.06)
+    assert host.send(1, Instruction.PING, wait_s=0.02) == []  # booting (boot_s = 0.3)
+    time.sleep(0.3)
     assert host.read(1, "Hardware_Error_Status") == (0, 0)
     assert host.write(1, "Torque_Enable", 1) == 0 and emu.register(1, "Torque_Enable") == 1
 
@@ -210,9 +220,9 @@ def test_overload_alerts_until_reboot(chain):
 def test_bus_watchdog_stops_the_motor(chain):
     emu, host = chain
     assert host.write(1, "Torque_Enable", 1) == 0
-    assert host.write(1, "Bus_Watchdog", 2) == 0  # 40 ms
+    assert host.write(1, "Bus_Watchdog", 5) == 0  # 100 ms
     assert host.write(1, "Goal_Position", 3000) == 0
-    time.sleep(0.1)  # the host goes quiet
+    time.sleep(0.3)  # the host goes quiet
     assert host.read(1, "Bus_Watchdog") == (0, -1)
     frozen = emu.register(1, "Goal_Position")
     assert 2048 < frozen < 3000 and emu.register(1, "Torque_Enable") == 1
@@ -230,10 +240,8 @@ def test_faults_on_demand(chain):
     assert len(host.send(1, Instruction.PING)) == 1  # count=1: only one reply lost
 
     emu.inject("corrupt_crc", motor_id=1, count=2)
-    host.ser.reset_input_buffer()
-    host.ser.write(encode_instruction(1, Instruction.PING))
-    time.sleep(0.05)
-    assert isinstance(PacketReader().feed(host.ser.read(100))[0][1], PacketError)
+    reply = host.raw(encode_instruction(1, Instruction.PING), 14)
+    assert isinstance(PacketReader().feed(reply)[0][1], PacketError)
 
     emu.inject("late_reply", motor_id=2)
     start = time.monotonic()
@@ -255,10 +263,7 @@ def test_corrupt_instruction_gets_crc_error_status(chain):
     _, host = chain
     raw = bytearray(encode_instruction(1, Instruction.PING))
     raw[-1] ^= 0x55
-    host.ser.reset_input_buffer()
-    host.ser.write(bytes(raw))
-    time.sleep(0.05)
-    (_, status), = PacketReader().feed(host.ser.read(100))
+    ((_, status),) = PacketReader().feed(host.raw(bytes(raw), 11))
     assert status.error == StatusError.CRC
 
 

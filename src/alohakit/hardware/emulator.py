@@ -36,22 +36,26 @@ Not emulated: Status_Return_Level (every instruction to one ID is answered), Dri
 profiles, Homing_Offset, gravity (a motor with torque off stays where it is; tests move it
 with :meth:`set_position`). The wire time of every transaction is computed from the bytes
 and the baud rate (:attr:`transactions`) but not waited out: a pty is faster than a bus.
+
+One motor's table and physics live in ``hardware/emulated_motor.py``; this module serves
+the chain: the pty, the packets, Secondary_ID routing, faults and the logs.
 """
 
 from __future__ import annotations
 
+import fcntl
 import logging
-import math
 import os
 import select
+import struct
 import termios
 import threading
 import time
 import tty
 from dataclasses import dataclass
 
+from alohakit.hardware.emulated_motor import EmulatedMotor
 from alohakit.hardware.protocol import (
-    ALERT_BIT,
     BROADCAST_ID,
     Instruction,
     Packet,
@@ -60,62 +64,11 @@ from alohakit.hardware.protocol import (
     StatusError,
     encode_status,
 )
-from alohakit.hardware.registers import (
-    BAUD_RATES,
-    EEPROM_END,
-    MODEL_NUMBERS,
-    HardwareError,
-    OperatingMode,
-    Register,
-    control_table,
-    register,
-)
+from alohakit.hardware.registers import BAUD_RATES, control_table
 
 log = logging.getLogger(__name__)
 
 FAULTS = ("drop_reply", "corrupt_crc", "late_reply", "silent")
-_TABLE_BYTES = 148  # the X series tables end with Present_Temperature at 146 (+ reserved)
-_TICKS_PER_TURN = 4096
-_VELOCITY_UNIT_RPM = 0.229
-_CURRENT_UNITS_PER_TICK = 0.5  # emulated stiffness: 100 ticks of error ~ 50 x 2.69 mA
-_LOAD_LIMIT = 1000  # Present_Load is in 0.1 % units
-_POSITION_MODES = (
-    OperatingMode.POSITION,
-    OperatingMode.EXTENDED_POSITION,
-    OperatingMode.CURRENT_BASED_POSITION,
-)
-_GOALS = ("Goal_PWM", "Goal_Current", "Goal_Velocity", "Goal_Position")
-
-#: Factory values (e-manual) that differ from 0; Baud_Rate and ID come from the emulator.
-_DEFAULTS = {
-    "Firmware_Version": 48,
-    "Return_Delay_Time": 250,  # 500 us; ALOHA sets 0
-    "Operating_Mode": int(OperatingMode.POSITION),
-    "Secondary_ID": 255,  # 255: none
-    "Protocol_Type": 2,
-    "Moving_Threshold": 10,
-    "Temperature_Limit": 80,
-    "Max_Voltage_Limit": 160,
-    "Min_Voltage_Limit": 95,
-    "PWM_Limit": 885,
-    "Velocity_Limit": 200,
-    "Max_Position": 4095,
-    "Shutdown": 52,  # overload, electrical shock, overheating
-    "Status_Return_Level": 2,
-    "Velocity_I_Gain": 1920,
-    "Velocity_P_Gain": 100,
-    "Position_P_Gain": 800,
-    "Goal_PWM": 885,
-    "Input_Voltage": 120,  # 12.0 V
-    "Present_Temperature": 35,
-}
-_CURRENT_LIMITS = {"XM430-W350": 1193, "XM540-W270": 2047}
-_MODES = {  # operating modes each model accepts
-    "XM430-W350": frozenset(OperatingMode),
-    "XM540-W270": frozenset(OperatingMode),
-    "XL430-W250": frozenset(OperatingMode) - {OperatingMode.CURRENT, OperatingMode.CURRENT_BASED_POSITION},
-    "XC430-W150": frozenset(OperatingMode) - {OperatingMode.CURRENT, OperatingMode.CURRENT_BASED_POSITION},
-}
 
 
 @dataclass(frozen=True)
@@ -135,174 +88,6 @@ def bus_time_s(n_bytes_in: int, n_bytes_out: int, baudrate: int, return_delays_u
     """Time a transaction occupies the bus: 10 bits per byte (start, 8 data, stop) each
     way at ``baudrate``, plus the replying motors' total Return_Delay_Time in us."""
     return (n_bytes_in + n_bytes_out) * 10 / baudrate + return_delays_us * 1e-6
-
-
-class _Motor:
-    """One motor: its control table bytes and its physical state."""
-
-    def __init__(self, motor_id: int, model: str, baud_value: int, time_constant_s: float, now: float):
-        self.model = model
-        self.table = control_table(model)
-        self.time_constant_s = time_constant_s
-        self.memory = bytearray(_TABLE_BYTES)
-        self.position = float(_TICKS_PER_TURN // 2)  # ticks; 2048 = 0 rad
-        self.velocity = 0.0  # ticks/s
-        self.updated_s = now
-        self.last_comm_s = now
-        self.booting_until_s = 0.0
-        self.set("Model_Number", MODEL_NUMBERS[model])
-        self.set("ID", motor_id)
-        self.set("Baud_Rate", baud_value)
-        for name, value in _DEFAULTS.items():
-            self.set(name, value)
-        if self.has("Current_Limit"):
-            self.set("Current_Limit", _CURRENT_LIMITS[model])
-        self.reset_ram()
-
-    def reg(self, name: str) -> Register:
-        return register(self.model, name)
-
-    def get(self, name: str) -> int:
-        r = self.reg(name)
-        return r.decode(self.memory[r.address : r.address + r.size])
-
-    def set(self, name: str, value: int) -> None:
-        r = self.reg(name)
-        self.memory[r.address : r.address + r.size] = r.encode(value)
-
-    def has(self, name: str) -> bool:
-        return name in self.table
-
-    @property
-    def motor_id(self) -> int:
-        return self.get("ID")
-
-    def reset_ram(self) -> None:
-        """RAM to power-on values (a reboot); EEPROM and the physical position stay."""
-        self.memory[EEPROM_END:] = bytes(_TABLE_BYTES - EEPROM_END)
-        for name, value in _DEFAULTS.items():
-            if self.reg(name).address >= EEPROM_END:
-                self.set(name, value)
-        if self.has("Goal_Current"):
-            self.set("Goal_Current", self.get("Current_Limit"))
-        self.set("Goal_Position", round(self.position))
-        self.velocity = 0.0
-        self._publish()
-
-    # --- physics -------------------------------------------------------------------------
-
-    def update(self, now: float) -> None:
-        """Advance the motor to ``now``; fire the bus watchdog at its deadline if it expired."""
-        watchdog = self.get("Bus_Watchdog")
-        if watchdog > 0:
-            deadline = self.last_comm_s + watchdog * 0.020
-            if now > deadline:
-                self._advance(max(deadline, self.updated_s))
-                self.set("Goal_Position", round(self.position))
-                self.set("Bus_Watchdog", -1)
-                log.info("emulated motor %d: bus watchdog fired, motor stopped", self.motor_id)
-        self._advance(now)
-
-    def _advance(self, now: float) -> None:
-        dt = max(0.0, now - self.updated_s)
-        self.updated_s = now
-        mode = self.get("Operating_Mode")
-        if not self.get("Torque_Enable") or mode not in (*_POSITION_MODES, OperatingMode.VELOCITY):
-            self.velocity = 0.0
-        elif mode == OperatingMode.VELOCITY:
-            self.velocity = self.get("Goal_Velocity") * _VELOCITY_UNIT_RPM * _TICKS_PER_TURN / 60
-            self.position += self.velocity * dt
-        else:
-            goal = self.get("Goal_Position")
-            # Exact first-order lag: x(t) = goal + (x0 - goal) exp(-t / tau).
-            self.position = goal + (self.position - goal) * math.exp(-dt / self.time_constant_s)
-            self.velocity = (goal - self.position) / self.time_constant_s
-        self._publish()
-
-    def _publish(self) -> None:
-        """Write the Present_* registers from the physical state."""
-        self.set("Present_Position", round(self.position))
-        velocity_units = round(self.velocity * 60 / _TICKS_PER_TURN / _VELOCITY_UNIT_RPM)
-        self.set("Present_Velocity", velocity_units)
-        self.set("Moving", int(abs(velocity_units) > self.get("Moving_Threshold")))
-        effort = 0.0
-        if self.get("Torque_Enable") and self.get("Operating_Mode") in _POSITION_MODES:
-            effort = (self.get("Goal_Position") - self.position) * _CURRENT_UNITS_PER_TICK
-        if self.has("Present_Current"):
-            limit = self.get("Current_Limit")
-            if self.get("Operating_Mode") == OperatingMode.CURRENT_BASED_POSITION:
-                limit = min(limit, abs(self.get("Goal_Current")))
-            self.set("Present_Current", round(max(-limit, min(limit, effort))))
-        else:
-            self.set("Present_Load", round(max(-_LOAD_LIMIT, min(_LOAD_LIMIT, effort))))
-        self.set("Realtime_Tick", int(self.updated_s * 1000) % 32768)
-
-    # --- instructions --------------------------------------------------------------------
-
-    @property
-    def error_byte(self) -> int:
-        return ALERT_BIT if self.get("Hardware_Error_Status") else 0
-
-    def read(self, address: int, length: int) -> tuple[int, bytes]:
-        if length == 0 or address + length > _TABLE_BYTES:
-            return StatusError.DATA_RANGE, b""
-        return 0, bytes(self.memory[address : address + length])
-
-    def split(self, address: int, data: bytes) -> list[tuple[Register, int]] | None:
-        """The registers a write covers with their values; None if not whole registers."""
-        regs = sorted(
-            (Register(n, a, s) for n, (a, s) in self.table.items() if address <= a < address + len(data)),
-            key=lambda r: r.address,
-        )
-        cursor = address
-        for r in regs:
-            if r.address != cursor:
-                return None
-            cursor += r.size
-        if not regs or cursor != address + len(data):
-            return None
-        return [(r, r.decode(data[r.address - address : r.address - address + r.size])) for r in regs]
-
-    def write(self, regs: list[tuple[Register, int]]) -> int:
-        """Apply a write (all or nothing); returns 0 or a StatusError number."""
-        for r, value in regs:
-            error = self._check(r, value)
-            if error:
-                return error
-        for r, value in regs:
-            self._apply(r, value)
-        return 0
-
-    def _check(self, r: Register, value: int) -> int:
-        if not r.writable or (r.eeprom and self.get("Torque_Enable")):
-            return StatusError.ACCESS
-        if r.name == "Operating_Mode" and value not in _MODES[self.model]:
-            return StatusError.DATA_RANGE
-        if r.name == "Baud_Rate" and value not in BAUD_RATES:
-            return StatusError.DATA_RANGE
-        if r.name in _GOALS and self.get("Bus_Watchdog") == -1:
-            return StatusError.DATA_RANGE
-        if (
-            r.name == "Goal_Position"
-            and self.get("Operating_Mode") == OperatingMode.POSITION
-            and not self.get("Min_Position") <= value <= self.get("Max_Position")
-        ):
-            return StatusError.DATA_LIMIT
-        return 0
-
-    def _apply(self, r: Register, value: int) -> None:
-        if r.name == "Torque_Enable":
-            if self.get("Hardware_Error_Status"):
-                return  # torque stays off until a reboot
-            if value and not self.get("Torque_Enable"):
-                self.set("Goal_Position", round(self.position))
-        self.set(r.name, value)
-        self._publish()
-
-    def overload(self) -> None:
-        self.set("Hardware_Error_Status", self.get("Hardware_Error_Status") | HardwareError.OVERLOAD)
-        self.set("Torque_Enable", 0)
-        self._publish()
 
 
 class MotorChainEmulator:
@@ -358,12 +143,13 @@ class MotorChainEmulator:
         self.boot_s = boot_s
         self.max_log = max_log
         now = time.monotonic()
-        self._motors = [_Motor(i, m, bauds[baudrate], time_constant_s, now) for i, m in sorted(motors.items())]
+        self._motors = [EmulatedMotor(i, m, bauds[baudrate], time_constant_s, now) for i, m in sorted(motors.items())]
         for motor in self._motors:
             if motor.motor_id in secondary:
                 motor.set("Secondary_ID", secondary[motor.motor_id])
         self.writes: list[tuple[int, str, int]] = []
         self.transactions: list[Transaction] = []
+        self._bytes_received = 0
         self._faults: list[list] = []  # [fault, motor_id or None, remaining or None]
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -436,6 +222,29 @@ class MotorChainEmulator:
         with self._lock:
             self._faults.clear()
 
+    def drain(self, timeout_s: float = 2.0, quiet_s: float = 0.02) -> None:
+        """Wait until the bytes the host has written have been handled.
+
+        A SYNC_WRITE gets no reply, so a host that checks :attr:`writes` or a register
+        after one has nothing else to wait for. Linux moves bytes from a pty's slave to
+        its master asynchronously, so "handled" means: none pending and none arriving for
+        ``quiet_s``. Raises TimeoutError if the chain is still busy after ``timeout_s``.
+        """
+        deadline = time.monotonic() + timeout_s
+        seen, quiet_since = -1, time.monotonic()
+        while True:
+            with self._lock:
+                pending = struct.unpack("i", fcntl.ioctl(self._master, termios.FIONREAD, b"\0\0\0\0"))[0]
+                received = self._bytes_received
+            now = time.monotonic()
+            if pending or received != seen:
+                seen, quiet_since = received, now
+            elif now - quiet_since >= quiet_s:
+                return
+            if now > deadline:
+                raise TimeoutError(f"emulator on {self.port}: host bytes still arriving after {timeout_s} s")
+            time.sleep(0.001)
+
     def trigger_overload(self, motor_id: int) -> None:
         """Overload shutdown: error bit set, torque off, alert in every status until REBOOT."""
         with self._lock:
@@ -455,14 +264,13 @@ class MotorChainEmulator:
         with self._lock:
             motor = self._motor(motor_id)
             motor.update(time.monotonic())
-            motor.position = float(ticks)
-            motor._publish()
+            motor.place(ticks)
 
     def bus_time_s(self, n_bytes_in: int, n_bytes_out: int, return_delays_us: float = 0.0) -> float:
         """:func:`bus_time_s` at this chain's baud rate."""
         return bus_time_s(n_bytes_in, n_bytes_out, self.baudrate, return_delays_us)
 
-    def _motor(self, motor_id: int) -> _Motor:
+    def _motor(self, motor_id: int) -> EmulatedMotor:
         for motor in self._motors:
             if motor.motor_id == motor_id:
                 return motor
@@ -476,22 +284,24 @@ class MotorChainEmulator:
             ready, _, _ = select.select([self._master], [], [], 0.05)
             if not ready:
                 continue
-            try:
-                data = os.read(self._master, 4096)
-            except OSError:  # the slave side went away
-                return
-            for raw, packet in reader.feed(data):
+            # Read and handle under the lock, so drain() never sees bytes read but unhandled.
+            with self._lock:
                 try:
-                    with self._lock:
+                    data = os.read(self._master, 4096)
+                except OSError:  # the slave side went away
+                    return
+                self._bytes_received += len(data)
+                for raw, packet in reader.feed(data):
+                    try:
                         self._handle(raw, packet, time.monotonic())
-                except Exception:  # keep serving: one bad packet must not kill the chain
-                    log.exception("emulator failed on packet %s", raw.hex(" "))
+                    except Exception:  # keep serving: one bad packet must not kill the chain
+                        log.exception("emulator failed on packet %s", raw.hex(" "))
 
-    def _host_baud_matches(self, motor: _Motor) -> bool:
+    def _host_baud_matches(self, motor: EmulatedMotor) -> bool:
         speed = getattr(termios, f"B{BAUD_RATES[motor.get('Baud_Rate')]}", None)
         return speed is None or termios.tcgetattr(self._slave)[4] == speed
 
-    def _listeners(self, target: int, now: float) -> list[tuple[_Motor, bool]]:
+    def _listeners(self, target: int, now: float) -> list[tuple[EmulatedMotor, bool]]:
         """Motors that act on a packet for ``target`` with whether each replies, brought up
         to date; silent, booting and wrong-baud motors are left out."""
         out = []
@@ -506,7 +316,7 @@ class MotorChainEmulator:
             out.append((motor, primary))
         return out
 
-    def _silent(self, motor: _Motor) -> bool:
+    def _silent(self, motor: EmulatedMotor) -> bool:
         for fault in self._faults:
             if fault[0] == "silent" and fault[1] in (None, motor.motor_id):
                 if fault[2] is not None:
@@ -526,7 +336,7 @@ class MotorChainEmulator:
         return None
 
     def _handle(self, raw: bytes, packet: Packet | PacketError, now: float) -> None:
-        replies: list[tuple[_Motor, bytes]] = []
+        replies: list[tuple[EmulatedMotor, bytes]] = []
         if isinstance(packet, PacketError):
             # The motor sees its ID but a bad CRC: it answers with the CRC error number.
             instruction, target = -1, raw[4]
@@ -549,7 +359,7 @@ class MotorChainEmulator:
                         replies.append((motor, reply))
         self._send(replies, Transaction(now, instruction, target, len(raw), 0, 0, 0.0))
 
-    def _answer(self, motor: _Motor, packet: Packet) -> bytes:
+    def _answer(self, motor: EmulatedMotor, packet: Packet) -> bytes:
         """Carry out one instruction on one motor; return its status packet."""
         motor_id, params = motor.motor_id, packet.params
         if packet.instruction == Instruction.PING:
@@ -568,7 +378,7 @@ class MotorChainEmulator:
             return reply
         return encode_status(motor_id, StatusError.INSTRUCTION | motor.error_byte)
 
-    def _write(self, motor: _Motor, logged_id: int, address: int, data: bytes) -> int:
+    def _write(self, motor: EmulatedMotor, logged_id: int, address: int, data: bytes) -> int:
         regs = motor.split(address, data)
         if regs is None:
             return StatusError.DATA_LENGTH
@@ -576,7 +386,7 @@ class MotorChainEmulator:
             self._log(self.writes, [(logged_id, r.name, value) for r, value in regs])
         return motor.write(regs)
 
-    def _sync_read(self, params: bytes, now: float) -> list[tuple[_Motor, bytes]]:
+    def _sync_read(self, params: bytes, now: float) -> list[tuple[EmulatedMotor, bytes]]:
         address, length = int.from_bytes(params[:2], "little"), int.from_bytes(params[2:4], "little")
         replies = []
         for motor_id in params[4:]:  # each answers in list order
@@ -594,7 +404,7 @@ class MotorChainEmulator:
             for motor, _ in self._listeners(motor_id, now):
                 self._write(motor, motor_id, address, data)
 
-    def _send(self, replies: list[tuple[_Motor, bytes]], record: Transaction) -> None:
+    def _send(self, replies: list[tuple[EmulatedMotor, bytes]], record: Transaction) -> None:
         # Decide every reply's fate and log the transaction before writing, so a host that
         # has its replies always finds the record.
         out: list[tuple[bytes, bool]] = []  # (bytes, late)

@@ -1,0 +1,242 @@
+"""One emulated Dynamixel X series motor: its control table bytes and its physics.
+
+The behaviour is documented in ``hardware/emulator.py``, which serves a chain of these on
+a pseudo-terminal; this module holds no I/O. Factory values and limits are the e-manual's
+(REFERENCE section 4 for the addresses and units).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+from alohakit.hardware.protocol import ALERT_BIT, StatusError
+from alohakit.hardware.registers import (
+    BAUD_RATES,
+    EEPROM_END,
+    MODEL_NUMBERS,
+    HardwareError,
+    OperatingMode,
+    Register,
+    control_table,
+    register,
+)
+
+log = logging.getLogger(__name__)
+
+_TABLE_BYTES = 148  # the X series tables end with Present_Temperature at 146 (+ reserved)
+_TICKS_PER_TURN = 4096
+_VELOCITY_UNIT_RPM = 0.229
+_CURRENT_UNITS_PER_TICK = 0.5  # emulated stiffness: 100 ticks of error ~ 50 x 2.69 mA
+_LOAD_LIMIT = 1000  # Present_Load is in 0.1 % units
+_POSITION_MODES = (
+    OperatingMode.POSITION,
+    OperatingMode.EXTENDED_POSITION,
+    OperatingMode.CURRENT_BASED_POSITION,
+)
+_GOALS = ("Goal_PWM", "Goal_Current", "Goal_Velocity", "Goal_Position")
+
+#: Factory values (e-manual) that differ from 0; Baud_Rate and ID come from the emulator.
+_DEFAULTS = {
+    "Firmware_Version": 48,
+    "Return_Delay_Time": 250,  # 500 us; ALOHA sets 0
+    "Operating_Mode": int(OperatingMode.POSITION),
+    "Secondary_ID": 255,  # 255: none
+    "Protocol_Type": 2,
+    "Moving_Threshold": 10,
+    "Temperature_Limit": 80,
+    "Max_Voltage_Limit": 160,
+    "Min_Voltage_Limit": 95,
+    "PWM_Limit": 885,
+    "Velocity_Limit": 200,
+    "Max_Position": 4095,
+    "Shutdown": 52,  # overload, electrical shock, overheating
+    "Status_Return_Level": 2,
+    "Velocity_I_Gain": 1920,
+    "Velocity_P_Gain": 100,
+    "Position_P_Gain": 800,
+    "Goal_PWM": 885,
+    "Input_Voltage": 120,  # 12.0 V
+    "Present_Temperature": 35,
+}
+_CURRENT_LIMITS = {"XM430-W350": 1193, "XM540-W270": 2047}
+_MODES = {  # operating modes each model accepts
+    "XM430-W350": frozenset(OperatingMode),
+    "XM540-W270": frozenset(OperatingMode),
+    "XL430-W250": frozenset(OperatingMode) - {OperatingMode.CURRENT, OperatingMode.CURRENT_BASED_POSITION},
+    "XC430-W150": frozenset(OperatingMode) - {OperatingMode.CURRENT, OperatingMode.CURRENT_BASED_POSITION},
+}
+
+
+class EmulatedMotor:
+    """One motor: its control table bytes and its physical state."""
+
+    def __init__(self, motor_id: int, model: str, baud_value: int, time_constant_s: float, now: float):
+        self.model = model
+        self.table = control_table(model)
+        self.time_constant_s = time_constant_s
+        self.memory = bytearray(_TABLE_BYTES)
+        self.position = float(_TICKS_PER_TURN // 2)  # ticks; 2048 = 0 rad
+        self.velocity = 0.0  # ticks/s
+        self.updated_s = now
+        self.last_comm_s = now
+        self.booting_until_s = 0.0
+        self.set("Model_Number", MODEL_NUMBERS[model])
+        self.set("ID", motor_id)
+        self.set("Baud_Rate", baud_value)
+        for name, value in _DEFAULTS.items():
+            self.set(name, value)
+        if self.has("Current_Limit"):
+            self.set("Current_Limit", _CURRENT_LIMITS[model])
+        self.reset_ram()
+
+    def reg(self, name: str) -> Register:
+        return register(self.model, name)
+
+    def get(self, name: str) -> int:
+        r = self.reg(name)
+        return r.decode(self.memory[r.address : r.address + r.size])
+
+    def set(self, name: str, value: int) -> None:
+        r = self.reg(name)
+        self.memory[r.address : r.address + r.size] = r.encode(value)
+
+    def has(self, name: str) -> bool:
+        return name in self.table
+
+    @property
+    def motor_id(self) -> int:
+        return self.get("ID")
+
+    def reset_ram(self) -> None:
+        """RAM to power-on values (a reboot); EEPROM and the physical position stay."""
+        self.memory[EEPROM_END:] = bytes(_TABLE_BYTES - EEPROM_END)
+        for name, value in _DEFAULTS.items():
+            if self.reg(name).address >= EEPROM_END:
+                self.set(name, value)
+        if self.has("Goal_Current"):
+            self.set("Goal_Current", self.get("Current_Limit"))
+        self.set("Goal_Position", round(self.position))
+        self.velocity = 0.0
+        self._publish()
+
+    # --- physics -------------------------------------------------------------------------
+
+    def update(self, now: float) -> None:
+        """Advance the motor to ``now``; fire the bus watchdog at its deadline if it expired."""
+        watchdog = self.get("Bus_Watchdog")
+        if watchdog > 0:
+            deadline = self.last_comm_s + watchdog * 0.020
+            if now > deadline:
+                self._advance(max(deadline, self.updated_s))
+                self.set("Goal_Position", round(self.position))
+                self.set("Bus_Watchdog", -1)
+                log.info("emulated motor %d: bus watchdog fired, motor stopped", self.motor_id)
+        self._advance(now)
+
+    def _advance(self, now: float) -> None:
+        dt = max(0.0, now - self.updated_s)
+        self.updated_s = now
+        mode = self.get("Operating_Mode")
+        if not self.get("Torque_Enable") or mode not in (*_POSITION_MODES, OperatingMode.VELOCITY):
+            self.velocity = 0.0
+        elif mode == OperatingMode.VELOCITY:
+            self.velocity = self.get("Goal_Velocity") * _VELOCITY_UNIT_RPM * _TICKS_PER_TURN / 60
+            self.position += self.velocity * dt
+        else:
+            goal = self.get("Goal_Position")
+            # Exact first-order lag: x(t) = goal + (x0 - goal) exp(-t / tau).
+            self.position = goal + (self.position - goal) * math.exp(-dt / self.time_constant_s)
+            self.velocity = (goal - self.position) / self.time_constant_s
+        self._publish()
+
+    def _publish(self) -> None:
+        """Write the Present_* registers from the physical state."""
+        self.set("Present_Position", round(self.position))
+        velocity_units = round(self.velocity * 60 / _TICKS_PER_TURN / _VELOCITY_UNIT_RPM)
+        self.set("Present_Velocity", velocity_units)
+        self.set("Moving", int(abs(velocity_units) > self.get("Moving_Threshold")))
+        effort = 0.0
+        if self.get("Torque_Enable") and self.get("Operating_Mode") in _POSITION_MODES:
+            effort = (self.get("Goal_Position") - self.position) * _CURRENT_UNITS_PER_TICK
+        if self.has("Present_Current"):
+            limit = self.get("Current_Limit")
+            if self.get("Operating_Mode") == OperatingMode.CURRENT_BASED_POSITION:
+                limit = min(limit, abs(self.get("Goal_Current")))
+            self.set("Present_Current", round(max(-limit, min(limit, effort))))
+        else:
+            self.set("Present_Load", round(max(-_LOAD_LIMIT, min(_LOAD_LIMIT, effort))))
+        self.set("Realtime_Tick", int(self.updated_s * 1000) % 32768)
+
+    # --- instructions --------------------------------------------------------------------
+
+    @property
+    def error_byte(self) -> int:
+        return ALERT_BIT if self.get("Hardware_Error_Status") else 0
+
+    def read(self, address: int, length: int) -> tuple[int, bytes]:
+        if length == 0 or address + length > _TABLE_BYTES:
+            return StatusError.DATA_RANGE, b""
+        return 0, bytes(self.memory[address : address + length])
+
+    def split(self, address: int, data: bytes) -> list[tuple[Register, int]] | None:
+        """The registers a write covers with their values; None if not whole registers."""
+        regs = sorted(
+            (Register(n, a, s) for n, (a, s) in self.table.items() if address <= a < address + len(data)),
+            key=lambda r: r.address,
+        )
+        cursor = address
+        for r in regs:
+            if r.address != cursor:
+                return None
+            cursor += r.size
+        if not regs or cursor != address + len(data):
+            return None
+        return [(r, r.decode(data[r.address - address : r.address - address + r.size])) for r in regs]
+
+    def write(self, regs: list[tuple[Register, int]]) -> int:
+        """Apply a write (all or nothing); returns 0 or a StatusError number."""
+        for r, value in regs:
+            error = self._check(r, value)
+            if error:
+                return error
+        for r, value in regs:
+            self._apply(r, value)
+        return 0
+
+    def _check(self, r: Register, value: int) -> int:
+        if not r.writable or (r.eeprom and self.get("Torque_Enable")):
+            return StatusError.ACCESS
+        if r.name == "Operating_Mode" and value not in _MODES[self.model]:
+            return StatusError.DATA_RANGE
+        if r.name == "Baud_Rate" and value not in BAUD_RATES:
+            return StatusError.DATA_RANGE
+        if r.name in _GOALS and self.get("Bus_Watchdog") == -1:
+            return StatusError.DATA_RANGE
+        if (
+            r.name == "Goal_Position"
+            and self.get("Operating_Mode") == OperatingMode.POSITION
+            and not self.get("Min_Position") <= value <= self.get("Max_Position")
+        ):
+            return StatusError.DATA_LIMIT
+        return 0
+
+    def _apply(self, r: Register, value: int) -> None:
+        if r.name == "Torque_Enable":
+            if self.get("Hardware_Error_Status"):
+                return  # torque stays off until a reboot
+            if value and not self.get("Torque_Enable"):
+                self.set("Goal_Position", round(self.position))
+        self.set(r.name, value)
+        self._publish()
+
+    def place(self, ticks: float) -> None:
+        """Move the motor by hand (the physical position, not a goal)."""
+        self.position = float(ticks)
+        self.velocity = 0.0
+        self._publish()
+
+    def overload(self) -> None:
+        self.set("Hardware_Error_Status", self.get("Hardware_Error_Status") | HardwareError.OVERLOAD)
+        self.set("Torque_Enable", 0)
+        self._publish()
