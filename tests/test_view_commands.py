@@ -82,7 +82,7 @@ def test_tile_grid():
 
 def test_plot_shows_qpos_and_action_of_every_dimension(episode_path, tmp_path, capsys):
     out = tmp_path / "joints.png"
-    assert main(["plot", str(episode_path), "-o", str(out)]) == 0
+    assert main(["plot", str(episode_path), "-o", str(out), "--dpi", "30"]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with EpisodeFile(episode_path) as ef:
         qpos, action = ef.qpos, ef.action

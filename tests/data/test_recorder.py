@@ -189,10 +189,13 @@ def test_ctrl_c_loses_only_the_episodes_in_flight(tmp_path):
 
 @pytest.mark.slow
 def test_records_with_the_real_scripted_pipeline(tmp_path):
+    """Serial and in 2 spawned workers (each with its own GL context): the same bytes."""
     config = RecordConfig(task="transfer_cube", episodes=1, height=48, width=64, max_attempts=2)
-    manifest = record(tmp_path, config, workers=1, progress=False)
+    manifest = record(tmp_path / "serial", config, workers=1, progress=False)
     assert manifest["kept"] == 1 and manifest["seeds"][0]["success"]
-    with EpisodeFile(tmp_path / "episode_0.hdf5") as ef:
+    record(tmp_path / "parallel", config, workers=2, progress=False)
+    assert folder_bytes(tmp_path / "serial") == folder_bytes(tmp_path / "parallel")
+    with EpisodeFile(tmp_path / "serial" / "episode_0.hdf5") as ef:
         assert ef.length == 400 and ef.cameras == ("top",) and ef.sim
         assert ef.image("top", 399).shape == (48, 64, 3)
         assert ef.env_state.shape == (400, 7)

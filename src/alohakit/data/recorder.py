@@ -203,9 +203,11 @@ def record(
         bar.set_postfix(successes=f"{manifest['successes']}/{manifest['attempts']}")
         pending: deque = deque()
         while kept < config.episodes:
-            # Keep every worker busy but results are consumed strictly in seed order, so
-            # the files are those of a serial run.
-            while pool is not None and len(pending) < 2 * workers and (seed := next(seeds, None)) is not None:
+            # Keep every worker busy (a queue of up to two attempts each, fewer near the
+            # end, where attempts past the last needed are wasted); results are consumed
+            # strictly in seed order, so the files are those of a serial run.
+            window = min(2 * workers, max(workers, config.episodes - kept))
+            while pool is not None and len(pending) < window and (seed := next(seeds, None)) is not None:
                 pending.append(pool.apply_async(_attempt, (produce, seed, *args)))
             if pool is not None:
                 if not pending:
