@@ -310,8 +310,10 @@ def _train(policy: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dis
     if dist.world_size > 1:
         # The original's decoder bug leaves layers without gradient; DDP must be told.
         unused = policy.decoder_output_layer == "first" and policy.dec_layers > 1
+        # The buffers (frozen batch-norm statistics) never change: no need to broadcast them.
         model = DistributedDataParallel(core, device_ids=[device.index] if device.type == "cuda" else None,
-                                        find_unused_parameters=unused)
+                                        find_unused_parameters=unused, broadcast_buffers=False,
+                                        gradient_as_bucket_view=True)
 
     sampler = StepBatchSampler(len(train_ds), policy.batch_size, seed=cfg.seed, start_step=start,
                                steps=max(0, cfg.steps - start), rank=dist.rank, world_size=dist.world_size)
@@ -320,7 +322,7 @@ def _train(policy: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dis
     # or a resumed run's dropout stream would shift.
     loader = DataLoader(train_ds, batch_sampler=sampler, collate_fn=collate_batch, num_workers=workers,
                         pin_memory=device.type == "cuda", generator=torch.Generator().manual_seed(cfg.seed),
-                        prefetch_factor=4 if workers else None)
+                        prefetch_factor=4 if workers else None, worker_init_fn=_ignore_stop_signals)
     validate = _Validator(val_ds, cfg, policy.batch_size, dist) if val_ds is not None and cfg.val_every else None
     autocast = lambda: torch.autocast(device.type, dtype=torch.bfloat16,  # noqa: E731
                                       enabled=cfg.precision == "bf16")
@@ -394,6 +396,13 @@ def _train(policy: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dis
         writer.close()
         plot_losses(history, run_dir / "loss.png")
     return TrainResult(run_dir=run_dir, step=step, history=history, best_val=best_val, model=core)
+
+
+def _ignore_stop_signals(worker_id: int) -> None:
+    # Ctrl-C reaches the whole process group: a worker killed by it would make the main
+    # process fail on its next batch before it could save. The main process decides.
+    for s in _StopRequest.SIGNALS:
+        signal.signal(s, signal.SIG_IGN)
 
 
 def _stop_now(stop: _StopRequest, dist: _Dist, device: torch.device, step: int, cfg: TrainConfig) -> bool:
