@@ -69,6 +69,8 @@ def test_reboot_clears_an_overload(emu, capsys):
     emu.trigger_overload(1)
     assert run("get", "--port", emu.port, "--id", "1", "Present_Position") == 1
     assert "overload" in capsys.readouterr().err
+    assert run("get", "--port", emu.port, "--id", "1", "Hardware_Error_Status") == 0
+    assert capsys.readouterr().out.startswith("Hardware_Error_Status = 32 (overload")
     assert run("reboot", "--port", emu.port, "--id", "1") == 0
     assert emu.register(1, "Hardware_Error_Status") == 0
 

@@ -92,6 +92,10 @@ def _scan(bus: DynamixelBus, args) -> int:
 
 
 def _get(bus: DynamixelBus, args) -> int:
+    if args.register == "Hardware_Error_Status":  # a read would raise on the very alert asked about
+        bits = bus.hardware_error(args.id)
+        print(f"Hardware_Error_Status = {int(bits)}" + (f" ({describe_hardware_error(bits)})" if bits else ""))
+        return 0
     print(f"{args.register} = {bus.read(args.id, args.register)}")
     return 0
 

@@ -74,6 +74,7 @@ class EmulatedMotor:
     def __init__(self, motor_id: int, model: str, baud_value: int, time_constant_s: float, now: float):
         self.model = model
         self.table = control_table(model)
+        self._registers = {name: Register(name, a, size) for name, (a, size) in self.table.items()}
         self.time_constant_s = time_constant_s
         self.memory = bytearray(_TABLE_BYTES)
         self.position = float(_TICKS_PER_TURN // 2)  # ticks; 2048 = 0 rad
@@ -91,7 +92,9 @@ class EmulatedMotor:
         self.reset_ram()
 
     def reg(self, name: str) -> Register:
-        return register(self.model, name)
+        if name not in self._registers:
+            register(self.model, name)  # raises ValueError naming the valid registers
+        return self._registers[name]
 
     def get(self, name: str) -> int:
         r = self.reg(name)

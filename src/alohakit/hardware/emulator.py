@@ -297,19 +297,25 @@ class MotorChainEmulator:
                     except Exception:  # keep serving: one bad packet must not kill the chain
                         log.exception("emulator failed on packet %s", raw.hex(" "))
 
-    def _host_baud_matches(self, motor: EmulatedMotor) -> bool:
-        speed = getattr(termios, f"B{BAUD_RATES[motor.get('Baud_Rate')]}", None)
-        return speed is None or termios.tcgetattr(self._slave)[4] == speed
-
-    def _listeners(self, target: int, now: float) -> list[tuple[EmulatedMotor, bool]]:
-        """Motors that act on a packet for ``target`` with whether each replies, brought up
-        to date; silent, booting and wrong-baud motors are left out."""
-        out = []
+    def _route(self, now: float) -> dict[int, list[tuple[EmulatedMotor, bool]]]:
+        """ID -> the motors listening on it (by ID: True, by Secondary_ID: False), built once
+        per packet; booting motors and motors at another baud rate than the host hear nothing."""
+        host_speed = termios.tcgetattr(self._slave)[4]
+        route: dict[int, list[tuple[EmulatedMotor, bool]]] = {}
         for motor in self._motors:
-            primary = motor.motor_id == target
-            if not (primary or motor.get("Secondary_ID") == target):
+            speed = getattr(termios, f"B{BAUD_RATES[motor.get('Baud_Rate')]}", None)
+            if now < motor.booting_until_s or speed not in (None, host_speed):
                 continue
-            if now < motor.booting_until_s or not self._host_baud_matches(motor) or self._silent(motor):
+            route.setdefault(motor.motor_id, []).append((motor, True))
+            route.setdefault(motor.get("Secondary_ID"), []).append((motor, False))
+        return route
+
+    def _listeners(self, route, target: int, now: float) -> list[tuple[EmulatedMotor, bool]]:
+        """The motors of ``route`` that act on a packet for ``target``, with whether each
+        replies, brought up to date; silent motors are left out."""
+        out = []
+        for motor, primary in route.get(target, ()):
+            if self._silent(motor):
                 continue
             motor.update(now)
             motor.last_comm_s = now
@@ -337,23 +343,24 @@ class MotorChainEmulator:
 
     def _handle(self, raw: bytes, packet: Packet | PacketError, now: float) -> None:
         replies: list[tuple[EmulatedMotor, bytes]] = []
+        route = self._route(now)
         if isinstance(packet, PacketError):
             # The motor sees its ID but a bad CRC: it answers with the CRC error number.
             instruction, target = -1, raw[4]
-            for motor, primary in self._listeners(target, now) if target != BROADCAST_ID else []:
+            for motor, primary in self._listeners(route, target, now) if target != BROADCAST_ID else []:
                 if primary:
                     replies.append((motor, encode_status(target, StatusError.CRC | motor.error_byte)))
         else:
             instruction, target = packet.instruction, packet.motor_id
             if instruction == Instruction.SYNC_READ:
-                replies = self._sync_read(packet.params, now)
+                replies = self._sync_read(route, packet.params, now)
             elif instruction == Instruction.SYNC_WRITE:
-                self._sync_write(packet.params, now)
+                self._sync_write(route, packet.params, now)
             elif target == BROADCAST_ID and instruction == Instruction.PING:
-                for motor in self._motors:
-                    replies += [(m, self._answer(m, packet)) for m, p in self._listeners(motor.motor_id, now) if p]
+                for motor_id in sorted(route):  # each answers in ID order
+                    replies += [(m, self._answer(m, packet)) for m, p in self._listeners(route, motor_id, now) if p]
             else:
-                for motor, primary in self._listeners(target, now):
+                for motor, primary in self._listeners(route, target, now):
                     reply = self._answer(motor, packet)
                     if primary:
                         replies.append((motor, reply))
@@ -386,22 +393,22 @@ class MotorChainEmulator:
             self._log(self.writes, [(logged_id, r.name, value) for r, value in regs])
         return motor.write(regs)
 
-    def _sync_read(self, params: bytes, now: float) -> list[tuple[EmulatedMotor, bytes]]:
+    def _sync_read(self, route, params: bytes, now: float) -> list[tuple[EmulatedMotor, bytes]]:
         address, length = int.from_bytes(params[:2], "little"), int.from_bytes(params[2:4], "little")
         replies = []
         for motor_id in params[4:]:  # each answers in list order
-            for motor, primary in self._listeners(motor_id, now):
+            for motor, primary in self._listeners(route, motor_id, now):
                 if primary:
                     error, data = motor.read(address, length)
                     replies.append((motor, encode_status(motor_id, error | motor.error_byte, data)))
         return replies
 
-    def _sync_write(self, params: bytes, now: float) -> None:
+    def _sync_write(self, route, params: bytes, now: float) -> None:
         address, length = int.from_bytes(params[:2], "little"), int.from_bytes(params[2:4], "little")
         block = 1 + length
         for start in range(4, len(params) - block + 1, block):
             motor_id, data = params[start], params[start + 1 : start + block]
-            for motor, _ in self._listeners(motor_id, now):
+            for motor, _ in self._listeners(route, motor_id, now):
                 self._write(motor, motor_id, address, data)
 
     def _send(self, replies: list[tuple[EmulatedMotor, bytes]], record: Transaction) -> None:
