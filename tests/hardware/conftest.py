@@ -11,13 +11,14 @@ from alohakit.hardware.safety import GuardedArm
 
 
 @contextlib.contextmanager
-def guarded_rig(trajectory=None, timeout_ms=50, retries=3, **options):
+def guarded_rig(trajectory=None, timeout_ms=50, retries=3, time_constant_s=0.03, **options):
     """(emulated rig, {name: emulator}, [leader_l, leader_r], [follower_l, follower_r]).
 
     The bus timeout is longer than the 10 ms default: the emulator threads share two
-    loaded cores with other work while the tests run.
+    loaded cores with other work while the tests run. The motors respond with a 30 ms
+    lag, so the 5 degree step clamp allows them about 3 rad/s.
     """
-    with emulated_rig(load_rig(), trajectory, **options) as (rig, emus):
+    with emulated_rig(load_rig(), trajectory, time_constant_s=time_constant_s, **options) as (rig, emus):
         specs = [*rig.pair("leader"), *rig.pair("follower")]
         with open_arms(specs, timeout_ms=timeout_ms, retries=retries) as arms:
             g = [GuardedArm(a, rig.safety) for a in arms]

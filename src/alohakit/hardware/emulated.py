@@ -4,7 +4,7 @@ puppeteer that moves the emulated leader arms the way an operator would (issue 3
 
 The puppeteer watches the leaders' torque registers to follow the ceremony
 (hardware/ceremony.py): while the leader grippers are released and the arms still held,
-it closes both grippers (the start gesture); once the arms are released it plays a leader
+it opens and then closes both grippers (the start or keep gesture); once the arms are released it plays a leader
 trajectory into the motors' positions (a scripted motion, or the actions of a recorded
 episode); while the leaders hold torque it leaves them to their goals.
 """
@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 #: A leader trajectory: time since the leaders were released (s) -> (14,) leader action
 #: (six joint angles and the normalized gripper per arm, left first).
 Trajectory = Callable[[float], np.ndarray]
+GESTURE_OPEN_CYCLES = 10
 
 
 def emulator_for(spec: ArmSpec, **options) -> MotorChainEmulator:
@@ -101,17 +102,19 @@ class LeaderPuppeteer:
                 emu.set_position(motor, float(tick))
 
     def _run(self) -> None:
-        t = 0.0
+        t, gesture = 0.0, 0
         while not self._stop.wait(DT):
             state = self._state()
             if state == "held":
                 self.released_s = None
                 continue
+            gesture = gesture + 1 if state == "gesture" else 0
             for k, (spec, emu) in enumerate(self.leaders):
-                if state == "gesture":
-                    closed = spec.gripper_joint.close
+                if state == "gesture":  # open both grippers for 0.2 s, then close them
+                    cal = spec.gripper_joint
+                    angle = cal.open if gesture <= GESTURE_OPEN_CYCLES else cal.close
                     emu.set_position(spec.gripper.master_id, float(radians_to_ticks(
-                        closed, spec.gripper.direction, spec.gripper.offset)))
+                        angle, spec.gripper.direction, spec.gripper.offset)))
                     continue
                 action = self.trajectory(t)[7 * k : 7 * k + 7]
                 angles = action.copy()

@@ -1,0 +1,111 @@
+"""Real recording on four emulated arms and synthetic cameras: episodes in the ACT layout
+with effort, never overwritten, Ctrl-C keeps the earlier ones, redo, and the training
+data pipeline loads them."""
+
+import numpy as np
+import pytest
+
+from alohakit.data.dataset import ChunkDataset, compute_dataset_stats, list_episodes
+from alohakit.data.hdf5 import EpisodeFile, write_episode
+from alohakit.hardware import ceremony
+from alohakit.hardware.cameras import CameraGroup, SyntheticCamera
+from alohakit.hardware.recording import RecordSettings, decide, next_index, record_session
+from alohakit.hardware.safety import SafeStop
+
+from conftest import guarded_rig
+
+CAMS = ("cam_high", "cam_left_wrist")
+
+
+class Keys:
+    """Scripted key presses: poll() returns them in order, one per call that asks."""
+
+    def __init__(self, script):
+        self.script = list(script)
+
+    def poll(self):
+        if not self.script:
+            return None
+        key = self.script.pop(0)
+        if key == "CTRL-C":
+            raise KeyboardInterrupt
+        return key
+
+
+def _cameras():
+    return CameraGroup([SyntheticCamera(c, fps=60, seed=i) for i, c in enumerate(CAMS)],
+                       stale_after_s=0.5, height=48, width=64)
+
+
+def _existing(tmp_path):
+    """An episode already in the folder, which recording must not touch."""
+    from alohakit.data.episode import Episode
+
+    n = 5
+    ep = Episode(qpos=np.zeros((n, 14)), qvel=np.zeros((n, 14)), action=np.zeros((n, 14)),
+                 effort=np.zeros((n, 14)), sim=False, attrs={"task": "old"},
+                 images={c: np.zeros((n, 48, 64, 3), np.uint8) for c in CAMS})
+    write_episode(tmp_path / "episode_0.hdf5", ep)
+    return (tmp_path / "episode_0.hdf5").read_bytes()
+
+
+@pytest.fixture(autouse=True)
+def quick_ceremony(monkeypatch):
+    """Shorter ceremony moves than REFERENCE's 1.5 s / 0.5 s, to keep the tests short."""
+    monkeypatch.setattr(ceremony, "START_MOVE_S", 0.3)
+    monkeypatch.setattr(ceremony, "GRIPPER_MOVE_S", 0.1)
+    monkeypatch.setattr(ceremony, "REST_MOVE_S", 0.3)
+
+
+def test_record_by_gestures_never_overwrites_and_loads_for_training(tmp_path):
+    before = _existing(tmp_path)
+    settings = RecordSettings(task="demo", episodes=2, steps=25, out_dir=tmp_path)
+    # No keys: the emulated operator's gestures start and keep each episode.
+    with guarded_rig() as (rig, emus, leaders, followers), _cameras() as cams:
+        result = record_session(leaders, followers, cams, settings, 200, keys=None)
+    assert [p.name for p in result.paths] == ["episode_1.hdf5", "episode_2.hdf5"]
+    assert (tmp_path / "episode_0.hdf5").read_bytes() == before
+    ep = EpisodeFile(result.paths[0])
+    assert ep.length == 25 and ep.effort.shape == (25, 14) and not ep.attrs["sim"]
+    assert set(ep.cameras) == set(CAMS) and ep.image("cam_high", 3).shape == (48, 64, 3)
+    assert ep.attrs["task"] == "demo" and ep.attrs["mean_rate_hz"] > 0
+    # The leader moved (puppeteer trajectory) and the action's grippers are normalized.
+    assert np.ptp(ep.action[:, 0]) > 0.01 and 0 <= ep.action[:, 6].min() <= ep.action[:, 6].max() <= 1
+    # qpos follows the action (teleop): the follower's waist tracks the leader's.
+    assert np.corrcoef(ep.qpos[5:, 0], ep.action[5:, 0])[0, 1] > 0.5
+    # Recorded files load in the training data pipeline.
+    paths = list_episodes(tmp_path)
+    stats = compute_dataset_stats(paths, use_env_state=False)
+    data = ChunkDataset(paths, cameras=CAMS, image_size=(48, 64), chunk_size=10, stats=stats,
+                        use_env_state=False, in_memory=False)
+    sample = data[3]
+    assert sample["action"].shape == (10, 14) and sample["images"].shape == (2, 3, 48, 64)
+    assert next_index(tmp_path) == 3
+
+
+def test_redo_by_key_and_ctrl_c_keeps_earlier_episodes(tmp_path):
+    settings = RecordSettings(task="demo", episodes=3, steps=20, out_dir=tmp_path)
+    # poll() is asked once per cycle: by the opening until a key starts it, by the
+    # episode once per step, by the decision until a verdict. Start, 20 steps, keep;
+    # start, 20 steps, redo; start, Ctrl-C in the sixth step.
+    keys = Keys(["", *[None] * 20, "k", "", *[None] * 20, "r", "", *[None] * 5, "CTRL-C"])
+    with guarded_rig(operator=False) as (rig, emus, leaders, followers), _cameras() as cams:
+        with pytest.raises(SafeStop) as e:
+            record_session(leaders, followers, cams, settings, 200, keys=keys)
+    assert e.value.interrupted and "Ctrl-C" in str(e.value) and "holding position" in str(e.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["episode_0.hdf5"]  # no partial file
+    assert EpisodeFile(tmp_path / "episode_0.hdf5").length == 20
+
+
+def test_slow_episode_defaults_to_redo():
+    assert decide([], Keys([""]), slow=True) == "redo"
+    assert decide([], Keys([""]), slow=False) == "keep"
+    assert decide([], Keys(["k"]), slow=True) == "keep"
+    assert decide([], Keys([None, "q"]), slow=False) == "quit"
+    with pytest.raises(TimeoutError):
+        decide([], Keys([]), slow=False, timeout_s=0.05)
+
+
+def test_settings_are_checked():
+    with pytest.raises(ValueError, match="episodes >= 1"):
+        RecordSettings(task="t", episodes=0, steps=10, out_dir=".")
