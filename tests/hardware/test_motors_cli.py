@@ -87,3 +87,14 @@ def test_parse_ids():
     for bad in ("1-300", "a-b", "-5"):
         with pytest.raises(argparse.ArgumentTypeError):
             parse_ids(bad)
+
+
+def test_new_motor_at_factory_baud_is_found_and_moved_to_aloha_settings(capsys):
+    with MotorChainEmulator({1: "XM430-W350"}, baudrate=57_600) as emu:
+        assert run("scan", "--port", emu.port, "--ids", "0-3") == 1  # at 1 Mbps: nothing
+        assert run("scan", "--port", emu.port, "--ids", "0-3", "--baud", "57600") == 0
+        assert run("set", "--port", emu.port, "--baud", "57600", "--id", "1", "Baud_Rate", "3") == 0
+        assert run("set", "--port", emu.port, "--id", "1", "ID", "4") == 0  # now at 1 Mbps
+        capsys.readouterr()
+        assert run("scan", "--port", emu.port, "--ids", "0-9") == 0
+        assert "ID   4  XM430-W350" in capsys.readouterr().out

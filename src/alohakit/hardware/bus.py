@@ -146,7 +146,8 @@ class DynamixelBus:
         1 Mbps, repeated up to ``retries`` times when the replies collide) is faster than
         waiting out the timeout of each absent ID.
         """
-        wanted = sorted(set(ids))
+        wanted_set = set(ids)
+        wanted = sorted(wanted_set)
         for motor_id in wanted:
             _check_id(motor_id)
         with self._lock:
@@ -160,7 +161,7 @@ class DynamixelBus:
                 return found
             found = self._broadcast_ping()
             self._models.update(found)
-            return {i: m for i, m in found.items() if i in set(wanted)}
+            return {i: m for i, m in found.items() if i in wanted_set}
 
     def read(self, motor_id: int, name: str) -> int:
         """Read one register; signed where the register is signed."""
@@ -193,8 +194,9 @@ class DynamixelBus:
                 if result == _OK:
                     return
                 if time.monotonic() > deadline:
-                    raise errors.comm_error(
-                        result, 1, port=self.port, motor_id=motor_id, register=f"(no answer {_BOOT_TIMEOUT_S} s after REBOOT)"
+                    raise errors.MotorCommError(
+                        f"no answer within {_BOOT_TIMEOUT_S} s after REBOOT; check its power and cable",
+                        port=self.port, motor_id=motor_id, register=None, result=result,
                     )
 
     def hardware_error(self, motor_id: int) -> HardwareError:
