@@ -177,8 +177,9 @@ def test_ddp_two_processes_match_one_process(tmp_path, write_episodes):
               "--lr", "3e-3"] + [f"--set={k}={v}" for k, v in TINY.items()] + ["--set=dropout=0",
                                                                            "--set=use_vae=false"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    subprocess.run([sys.executable, "-m", "alohakit", "train", "--out", str(tmp_path / "one"), *common],
-                   check=True, env=env, capture_output=True, timeout=300)
+    # The same run in this process (the CLI's defaults: val_samples 64, log_every 10).
+    train(_state_policy(dropout=0.0, use_vae=False), TrainConfig(data_dir=str(data), steps=6, device="cpu",
+                                                                 val_every=3), tmp_path / "one")
     subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
                     "-m", "alohakit", "train", "--out", str(tmp_path / "two"), *common],
                    check=True, env=env, capture_output=True, timeout=300)

@@ -78,7 +78,7 @@ class TrainConfig:
         device: "auto", "cpu", "cuda" or "mps".
         precision: "fp32", or "bf16" autocast (weights and optimizer stay fp32).
         num_workers: DataLoader worker processes; None: 0 when the images are held in
-            memory (a batch is one gather), else min(4, CPU count).
+            memory (a batch is one gather), else min(8, CPU count).
         memory_fraction: Share of the available RAM the decoded images may take (per
             process on this machine) before frames are read from the files instead.
         log_every: Steps between loss logs (the loss is fetched from the device then).
@@ -317,7 +317,7 @@ def _train(policy: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dis
 
     sampler = StepBatchSampler(len(train_ds), policy.batch_size, seed=cfg.seed, start_step=start,
                                steps=max(0, cfg.steps - start), rank=dist.rank, world_size=dist.world_size)
-    workers = cfg.num_workers if cfg.num_workers is not None else (0 if in_memory else min(4, os.cpu_count()))
+    workers = cfg.num_workers if cfg.num_workers is not None else (0 if in_memory else min(8, os.cpu_count() or 1))
     # The loader's own generator: creating its iterator must not draw from the global RNG,
     # or a resumed run's dropout stream would shift.
     loader = DataLoader(train_ds, batch_sampler=sampler, collate_fn=collate_batch, num_workers=workers,

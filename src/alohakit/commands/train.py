@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="share of the available RAM the decoded images may take before frames "
                         "are read from the files instead (default %(default)s)")
     parser.add_argument("--workers", type=int, help="DataLoader worker processes (default: 0 when the "
-                        "images fit in memory, else up to 4)")
+                        "images fit in memory, else up to 8)")
 
 
 def parse_override(text: str) -> tuple[str, Any]:
