@@ -16,6 +16,7 @@ from alohakit.checkpoint import load_run
 from alohakit.cli import main as cli_main
 from alohakit.commands.train import parse_override
 from alohakit.data.hdf5 import EpisodeFile
+from alohakit.policies.act import build_act
 from alohakit.policies.act_policy import ACTPolicy
 from alohakit.policies.config import make_config
 from alohakit.train import TrainConfig, load_policy, train
@@ -152,6 +153,27 @@ def test_checkpoint_of_another_config_is_refused(tmp_path, write_episodes):
     (tmp_path / "b" / "stats.json").write_text(json.dumps(stats))
     with pytest.raises(ValueError, match="action has size 7 in the data but the policy config needs 14"):
         load_policy(tmp_path / "b")
+
+
+def test_grad_clip_and_bf16_take_effect(tmp_path, write_episodes):
+    data = tmp_path / "data"
+    write_episodes(data, [20, 20], cameras=(), env_state_dim=7)
+    policy = _state_policy()
+    cfg = dict(val_every=0, val_fraction=0.0)
+    torch.manual_seed(0)
+    init = build_act(policy).state_dict()
+
+    def moved(result):
+        return max((result.model.state_dict()[k] - v).abs().max().item() for k, v in init.items())
+
+    plain = train(policy, _cfg(data, 3, **cfg), tmp_path / "plain")
+    # Clipped to a norm far below Adam's eps, the updates vanish (only weight decay remains).
+    clipped = train(policy, _cfg(data, 3, grad_clip=1e-12, **cfg), tmp_path / "clip")
+    assert moved(plain) > 1e-3 and moved(clipped) < 1e-5
+    bf16 = train(policy, _cfg(data, 3, precision="bf16", **cfg), tmp_path / "bf16")
+    losses, reference = np.asarray(bf16.history["train"])[:, 1], np.asarray(plain.history["train"])[:, 1]
+    assert np.all(np.isfinite(losses)) and not np.array_equal(losses, reference)
+    np.testing.assert_allclose(losses, reference, rtol=0.1)
 
 
 def test_parse_override_types_and_errors():
