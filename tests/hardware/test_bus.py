@@ -157,6 +157,20 @@ def test_silent_motor_raises_after_bounded_retries(emu):
         assert bus.read(4, "Present_Position") == 2048
 
 
+def test_bus_recovers_from_an_interrupted_transaction(emu, bus, monkeypatch):
+    def interrupted(*args):
+        raise KeyboardInterrupt  # Ctrl-C after the SDK marked the port busy
+
+    port = bus._port
+    monkeypatch.setattr(port, "readPort", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        bus.read(1, "Present_Position")
+    assert port.is_using  # the SDK's flag is left set
+    monkeypatch.undo()
+    bus.write(1, "Torque_Enable", 0)  # the shutdown path still reaches the motor
+    assert bus.read(1, "Present_Position") == 2048
+
+
 def test_overload_is_reported_with_decoded_bits_and_reboot_clears_it(emu, bus):
     bus.write(9, "Torque_Enable", 1)
     emu.trigger_overload(9)

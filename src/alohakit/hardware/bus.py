@@ -270,6 +270,9 @@ class DynamixelBus:
     def _retry(self, motor_id, register_name, attempt: Callable[[], tuple[int, object]]):
         """Run ``attempt`` (returns an SDK result code and a payload) up to retries + 1 times."""
         for n in range(1, self.retries + 2):
+            # The bus lock serializes transactions; the SDK's own busy flag would stay set
+            # after an interrupted one (Ctrl-C mid-read) and refuse the torque-off after it.
+            self._open().is_using = False
             result, payload = attempt()
             if result == _OK:
                 return payload
