@@ -369,16 +369,17 @@ def _train(policy: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dis
                         writer.add_scalar(f"train/{name}", v, step)
                     writer.add_scalar("train/steps_per_s", rate, step)
                     writer.add_scalar("train/lr", scheduler.get_last_lr()[0], step)
-            if validate is not None and (step % cfg.val_every == 0 or last):
-                val = validate(core, policy, device, autocast)
-                history["val"].append([step, *val])
-                if writer is not None:
-                    for name, v in zip(("loss", "l1", "kl"), val):
-                        writer.add_scalar(f"val/{name}", v, step)
-                if val[0] < best_val:
-                    best_val = val[0]
-                    if dist.main:
-                        save_weights(checkpoint_path(run_dir, "best"), core)
+            if cfg.val_every and (step % cfg.val_every == 0 or last):
+                if validate is not None:
+                    val = validate(core, policy, device, autocast)
+                    history["val"].append([step, *val])
+                    if writer is not None:
+                        for name, v in zip(("loss", "l1", "kl"), val):
+                            writer.add_scalar(f"val/{name}", v, step)
+                    if val[0] < best_val:
+                        best_val = val[0]
+                        if dist.main:
+                            save_weights(checkpoint_path(run_dir, "best"), core)
                 save(step)
                 saved = step
             if _stop_now(stop, dist, device, step, cfg):
