@@ -13,13 +13,21 @@ import mujoco
 
 from alohakit.sim.assets import model_path
 
-# Weld impedance of the mocap-to-gripper welds. gym-aloha ships solimp "0.25 0.25 0.001":
-# an impedance of 0.25 makes the weld soft (75% of each constraint violation is left to
-# the reference spring), so on MuJoCo 3 the gripper sags and lags behind the mocap target
-# by centimetres while it carries the arm's weight and the finger friction; the scripted
-# grasps then miss or squeeze the object off-centre. 0.9..0.95 makes the weld track the
-# target within millimetres (REFERENCE section 1: 30/30 transfers instead of 7/30).
-MOCAP_WELD_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
+# Weld impedance of the two mocap-to-gripper welds (the one physics fix; REFERENCE section 1).
+# Why: MuJoCo solves all constraints together, and a constraint with impedance d is
+# regularized by (1 - d) / d times its effective inverse mass, so when constraints conflict
+# the softer one gives way. gym-aloha ships the welds at d = 0.25 ("0.25 0.25 0.001"), about
+# 30x softer than the joints' frictionloss rows (default d = 0.9..0.95), and every arm joint
+# has a large frictionloss (30-60 N m). Dragging the arm through those friction rows, the
+# weld loses: measured on transfer-cube seed 13 before the grasp, the right gripper trailed
+# its target by up to 38 mm and 40 degrees (median 29 degrees), so it came down on the cube
+# with one finger and knocked it away (7/30 successes, REFERENCE section 1). The 0.9..0.95
+# of REFERENCE's trial still left up to 19 degrees on the right wrist: 166/200 transfer and
+# 151/200 insertion successes after the replay. At d = 0.99 the weld dominates the friction rows: under 2 mm and 7
+# degrees at worst, median 0.5 degrees, and 200/200 seeded episodes of each task succeed
+# after the joint-space replay (benchmarks/bench_scripted_success.py). Only the mocap model
+# gets this; the joint-space model, whose replay is recorded, stays as shipped.
+MOCAP_WELD_SOLIMP = (0.99, 0.99, 0.001, 0.5, 2.0)
 
 
 def load_spec(task: str, control: str) -> mujoco.MjSpec:

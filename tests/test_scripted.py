@@ -1,0 +1,109 @@
+"""Scripted demonstrations: quaternion maths, waypoint interpolation, the mocap rollout and
+its joint-space replay (REFERENCE sections 1 and 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from alohakit.robot import start_qpos
+from alohakit.scripted import (
+    ScriptedPolicy,
+    Waypoint,
+    interpolate,
+    quat_from_axis_angle,
+    quat_mul,
+    scripted_episode,
+    slerp,
+)
+
+
+def _angle(q0, q1):
+    return 2 * np.arccos(min(1.0, abs(float(np.dot(q0, q1)))))
+
+
+def _rotate(q, v):
+    """v rotated by q, through the rotation matrix (independent of quat_mul)."""
+    w, x, y, z = q
+    r = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+    return r @ v
+
+
+def test_quat_mul_composes_rotations():
+    a, b = quat_from_axis_angle([0, 0, 1], 90), quat_from_axis_angle([0, 1, 0], -60)
+    v = np.array([0.3, -0.2, 0.9])
+    np.testing.assert_allclose(_rotate(quat_mul(a, b), v), _rotate(a, _rotate(b, v)), atol=1e-12)
+
+
+def test_slerp_constant_angular_speed_on_the_unit_sphere():
+    q0, q1 = quat_from_axis_angle([1, 0, 0], 0), quat_from_axis_angle([1, 1, 0], 150)
+    total = _angle(q0, q1)
+    for frac in np.linspace(0, 1, 11):
+        q = slerp(q0, q1, frac)
+        assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
+        assert _angle(q0, q) == pytest.approx(frac * total, abs=1e-9)
+    # -q1 is the same rotation: slerp takes the short way and ends at the same rotation.
+    assert _angle(slerp(q0, -q1, 1.0), q1) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_interpolate_waypoints():
+    w = [
+        Waypoint(0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), 0.0),
+        Waypoint(10, (1.0, 2.0, 0.0), tuple(quat_from_axis_angle([0, 0, 1], 90)), 1.0),
+    ]
+    np.testing.assert_allclose(interpolate(w, 0), [0, 0, 0, 1, 0, 0, 0, 0])
+    mid = interpolate(w, 5)
+    np.testing.assert_allclose(mid[:3], [0.5, 1.0, 0.0])
+    np.testing.assert_allclose(mid[3:7], quat_from_axis_angle([0, 0, 1], 45), atol=1e-12)
+    assert mid[7] == pytest.approx(0.5)
+    np.testing.assert_allclose(interpolate(w, 25), interpolate(w, 10))  # held after the end
+
+
+def test_policy_starts_at_the_start_pose_and_reaches_the_object():
+    start = np.array([[-0.2, 0.5, 0.3, 1, 0, 0, 0], [0.2, 0.5, 0.3, 1, 0, 0, 0]], dtype=float)
+    cube = np.array([0.1, 0.45, 0.05, 1, 0, 0, 0])
+    policy = ScriptedPolicy("transfer_cube", cube, start)
+    a0 = policy.action(0)
+    np.testing.assert_allclose(a0[:7], start[0])
+    np.testing.assert_allclose(a0[8:15], start[1])
+    np.testing.assert_allclose(policy.action(130)[8:11], cube[:3] + [0, 0, -0.015])  # right down
+    with pytest.raises(ValueError, match="no scripted policy"):
+        ScriptedPolicy("stack", cube, start)
+
+
+@pytest.mark.parametrize("task", ["transfer_cube", "insertion"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_scripted_replay_succeeds(task, seed):
+    episode, result = scripted_episode(task, seed, cameras=())
+    assert result["success"] and result["max_reward"] == 4, result
+    assert set(result) >= {"success", "max_reward", "mocap_success", "mocap_max_reward"}
+    assert len(episode) == 400 and episode.images == {}
+    assert episode.attrs == {"task": task, "seed": seed, "max_reward": 4, "success": True, "fps": 50}
+    assert episode.sim
+
+
+def test_episode_alignment_and_images():
+    episode, result = scripted_episode("transfer_cube", 3, cameras=("top", "angle"), height=24, width=32,
+                                       episode_len=30)
+    assert len(episode) == 30
+    assert episode.images["top"].shape == (30, 24, 32, 3) and set(episode.cameras) == {"top", "angle"}
+    # obs[0] is the reset observation: the start pose and the cube where seed 3 put it.
+    np.testing.assert_allclose(episode.qpos[0], start_qpos(), atol=1e-12)
+    np.testing.assert_array_equal(episode.env_state[0], scripted_episode("transfer_cube", 3, cameras=(),
+                                                                         episode_len=1)[0].env_state[0])
+    # Grippers of the actions are the scripted commands: closed at t=0, opening after.
+    assert episode.action[0, 6] == 0.0 and 0.0 < episode.action[29, 13] < 1.0
+
+
+def test_scripted_episode_is_deterministic():
+    a, ra = scripted_episode("insertion", 5, cameras=(), episode_len=80)
+    b, rb = scripted_episode("insertion", 5, cameras=(), episode_len=80)
+    for name in ("qpos", "qvel", "action", "env_state"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert ra == rb
+    c, _ = scripted_episode("insertion", 6, cameras=(), episode_len=80)
+    assert not np.array_equal(a.env_state[0], c.env_state[0])
