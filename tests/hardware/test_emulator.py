@@ -82,7 +82,10 @@ def test_read_reply_is_the_e_manual_vector(chain):
     assert reply == bytes.fromhex("FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0")
 
 
-@pytest.mark.parametrize("model, number", [("XM430-W350", 1020), ("XL430-W250", 1060), ("XM540-W270", 1120), ("XC430-W150", 1070)])
+MODELS = [("XM430-W350", 1020), ("XL430-W250", 1060), ("XM540-W270", 1120), ("XC430-W150", 1070)]
+
+
+@pytest.mark.parametrize("model, number", MODELS)
 def test_ping_answers_model_number(model, number):
     with MotorChainEmulator({5: model}) as emu:
         host = Host(emu.port)

@@ -101,7 +101,8 @@ def test_instruction_round_trip_matches_sdk_stuffing(motor_id, instruction, para
     packet = decode(raw)
     assert (packet.motor_id, packet.instruction, packet.params, packet.error) == (motor_id, instruction, params, None)
     # dynamixel-sdk builds the same bytes (its txPacket stuffs, fixes LEN, then adds the CRC)
-    sdk = [0xFF, 0xFF, 0xFD, 0x00, motor_id, (len(params) + 3) & 0xFF, (len(params) + 3) >> 8, instruction, *params, 0, 0]
+    length = len(params) + 3
+    sdk = [0xFF, 0xFF, 0xFD, 0x00, motor_id, length & 0xFF, length >> 8, instruction, *params, 0, 0]
     sdk = PacketHandler(2.0).addStuffing(sdk)
     n = (sdk[5] | sdk[6] << 8) + 7
     crc = crc16(bytes(sdk[: n - 2]))

@@ -185,7 +185,10 @@ class DynamixelBus:
         """Reboot a motor (clears a hardware error) and wait until it answers again."""
         _check_id(motor_id)
         with self._lock:
-            error = self._retry(motor_id, None, lambda: self._status_result(*self._packet.reboot(self._open(), motor_id)))
+            def attempt():
+                return self._status_result(*self._packet.reboot(self._open(), motor_id))
+
+            error = self._retry(motor_id, None, attempt)
             if error & ~ALERT_BIT:  # the alert bit is what the reboot clears
                 raise errors.refused_error(error, port=self.port, motor_id=motor_id, register=None, eeprom=False)
             deadline = time.monotonic() + _BOOT_TIMEOUT_S
@@ -339,7 +342,9 @@ class DynamixelBus:
         try:
             got = self._retry(ids, label, attempt)
         except errors.MotorCommError as exc:
-            raise errors.comm_error(exc.result, self.retries + 1, port=self.port, motor_id=failed[0], register=label) from None
+            raise errors.comm_error(
+                exc.result, self.retries + 1, port=self.port, motor_id=failed[0], register=label
+            ) from None
         for motor_id, (_, error) in got.items():
             self._check_status(motor_id, Register(label, address, length), error)
         return {motor_id: data for motor_id, (data, _) in got.items()}

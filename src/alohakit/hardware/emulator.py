@@ -371,7 +371,8 @@ class MotorChainEmulator:
         motor_id, params = motor.motor_id, packet.params
         if packet.instruction == Instruction.PING:
             model = motor.get("Model_Number")
-            return encode_status(motor_id, motor.error_byte, bytes((model & 0xFF, model >> 8, motor.get("Firmware_Version"))))
+            firmware = motor.get("Firmware_Version")
+            return encode_status(motor_id, motor.error_byte, bytes((model & 0xFF, model >> 8, firmware)))
         if packet.instruction == Instruction.READ and len(params) == 4:
             error, data = motor.read(int.from_bytes(params[:2], "little"), int.from_bytes(params[2:], "little"))
             return encode_status(motor_id, error | motor.error_byte, data)
@@ -426,10 +427,10 @@ class MotorChainEmulator:
             delays_us += 2.0 * motor.get("Return_Delay_Time")  # units of 2 us
         n_out = sum(len(reply) for reply, _ in out)
         wire = self.bus_time_s(record.bytes_in, n_out, delays_us)
-        self._log(
-            self.transactions,
-            [Transaction(record.received_s, record.instruction, record.motor_id, record.bytes_in, n_out, len(out), wire)],
+        done = Transaction(
+            record.received_s, record.instruction, record.motor_id, record.bytes_in, n_out, len(out), wire
         )
+        self._log(self.transactions, [done])
         for reply, late in out:
             if late:
                 time.sleep(self.late_reply_s)
