@@ -231,11 +231,17 @@ def scripted_episode(
     object_pose, joint_traj, mocap_info = mocap_rollout(task, seed, episode_len)
     env = make_env(task, control="joint", cameras=cameras, height=height, width=width,
                    render=render, episode_len=episode_len)
+    n = len(joint_traj)
+    qpos, qvel = np.empty((n, 14)), np.empty((n, 14))
+    env_state = np.empty((n, len(object_pose)))
+    images = {cam: np.empty((n, height, width, 3), dtype=np.uint8) for cam in env.cameras}
     try:
         obs, info = env.reset(seed=seed, options={"object_pose": object_pose})
-        steps = []
-        for action in joint_traj:
-            steps.append(obs)
+        for t, action in enumerate(joint_traj):
+            # Row t holds the observation the action of step t was sent after.
+            qpos[t], qvel[t], env_state[t] = obs["qpos"], obs["qvel"], obs["env_state"]
+            for cam, frames in images.items():
+                frames[t] = obs["images"][cam]
             obs, _, _, _, info = env.step(action)
     finally:
         env.close()
@@ -246,11 +252,11 @@ def scripted_episode(
         "mocap_max_reward": int(mocap_info["max_reward"]),
     }
     episode = Episode(
-        qpos=np.stack([o["qpos"] for o in steps]),
-        qvel=np.stack([o["qvel"] for o in steps]),
-        action=joint_traj.copy(),
-        images={cam: np.stack([o["images"][cam] for o in steps]) for cam in env.cameras},
-        env_state=np.stack([o["env_state"] for o in steps]),
+        qpos=qpos,
+        qvel=qvel,
+        action=joint_traj,
+        images=images,
+        env_state=env_state,
         sim=True,
         attrs={"task": task, "seed": int(seed), "max_reward": result["max_reward"],
                "success": result["success"], "fps": FPS},

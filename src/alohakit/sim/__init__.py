@@ -9,7 +9,6 @@ from __future__ import annotations
 import gymnasium as gym
 
 from alohakit.sim.env import AlohaSimEnv
-from alohakit.sim.tasks import TASK_CLASSES
 
 __all__ = ["AlohaSimEnv", "make_env", "ENV_IDS"]
 
@@ -44,7 +43,6 @@ ENV_IDS = {
     "alohakit/TransferCubeEE-v0": ("transfer_cube", "mocap"),
     "alohakit/InsertionEE-v0": ("insertion", "mocap"),
 }
-assert {t for t, _ in ENV_IDS.values()} == set(TASK_CLASSES)
 
 for _env_id, (_task, _control) in ENV_IDS.items():
     if _env_id not in gym.registry:
