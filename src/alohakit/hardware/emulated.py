@@ -42,14 +42,15 @@ def emulator_for(spec: ArmSpec, **options) -> MotorChainEmulator:
 
 def scripted_trajectory(amplitude: float = 0.25, period_s: float = 4.0) -> Trajectory:
     """A smooth demonstration motion: every arm joint swings about the start pose, the
-    grippers open and close; the two arms move in opposite phase."""
+    grippers open and close (starting closed, as the start gesture leaves them); the two
+    arms move in opposite phase."""
 
     def at(t: float) -> np.ndarray:
         s = math.sin(2 * math.pi * t / period_s)
         arms = []
         for sign in (1.0, -1.0):
             joints = [q + sign * amplitude * s * w for q, w in zip(START_ARM_POSE, (1, .5, .5, 1, 1, 1))]
-            arms += [*joints, 0.5 + 0.45 * math.cos(2 * math.pi * t / period_s)]
+            arms += [*joints, 0.5 - 0.45 * math.cos(2 * math.pi * t / period_s)]  # starts closed
         return np.array(arms)
 
     return at
