@@ -21,7 +21,10 @@ import numpy as np  # noqa: E402
 from alohakit.robot import start_qpos  # noqa: E402
 from alohakit.sim import make_env  # noqa: E402
 
-GYM_ALOHA_IDS = {"transfer_cube": "gym_aloha/AlohaTransferCube-v0", "insertion": "gym_aloha/AlohaInsertion-v0"}
+GYM_ALOHA_IDS = {
+    "transfer_cube": "gym_aloha/AlohaTransferCube-v0",
+    "insertion": "gym_aloha/AlohaInsertion-v0",
+}
 THREE = ("top", "angle", "front_close")
 
 
@@ -61,11 +64,14 @@ def main() -> None:
     env.close()
 
     base = results["gym-aloha (renders top+angle+front_close stock)"]
-    print(f"task {args.task}; {args.steps} rendered steps, {args.physics_steps} physics steps per config")
+    print(f"task {args.task}; {args.steps} rendered steps, "
+          f"{args.physics_steps} physics steps per config")
     for name, rate in results.items():
-        print(f"  {name:50s} {rate:9.1f} steps/s  {1000 / rate:8.2f} ms/step  {rate / base:7.1f}x gym-aloha")
+        print(f"  {name:50s} {rate:9.1f} steps/s  {1000 / rate:8.2f} ms/step  "
+              f"{rate / base:7.1f}x gym-aloha")
     print(
-        f"parity, same three cameras stock: {results['alohakit top+angle+front_close stock'] / base:.2f}x; "
+        "parity, same three cameras stock: "
+        f"{results['alohakit top+angle+front_close stock'] / base:.2f}x; "
         f"fast top-only: {results['alohakit top 480x640 fast'] / base:.1f}x (target >= 10x)"
     )
 

@@ -27,7 +27,8 @@ def main() -> None:
                         help="tasks to measure")
     parser.add_argument("--first-seed", type=int, default=0, help="first seed")
     args = parser.parse_args()
-    print(f"mujoco {mujoco.__version__}, seeds {args.first_seed}..{args.first_seed + args.episodes - 1}")
+    last = args.first_seed + args.episodes - 1
+    print(f"mujoco {mujoco.__version__}, seeds {args.first_seed}..{last}")
     for task in args.tasks:
         start = time.perf_counter()
         replay_ok = mocap_ok = 0
@@ -44,7 +45,8 @@ def main() -> None:
         verdict = "meets" if rate >= TARGETS[task] else "MISSES"
         print(
             f"{task}: replay success {replay_ok}/{args.episodes} = {rate:.1%} "
-            f"({verdict} the target {TARGETS[task]:.0%}); mocap rollout {mocap_ok}/{args.episodes}; "
+            f"({verdict} the target {TARGETS[task]:.0%}); "
+            f"mocap rollout {mocap_ok}/{args.episodes}; "
             f"replay max stage counts {dict(sorted(stages.items()))}; "
             f"{time.perf_counter() - start:.0f} s"
         )

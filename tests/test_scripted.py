@@ -82,19 +82,22 @@ def test_scripted_replay_succeeds(task, seed):
     assert result["success"] and result["max_reward"] == 4, result
     assert set(result) >= {"success", "max_reward", "mocap_success", "mocap_max_reward"}
     assert len(episode) == 400 and episode.images == {}
-    assert episode.attrs == {"task": task, "seed": seed, "max_reward": 4, "success": True, "fps": 50}
+    expected = {"task": task, "seed": seed, "max_reward": 4, "success": True, "fps": 50}
+    assert episode.attrs == expected
     assert episode.sim
 
 
 def test_episode_alignment_and_images():
-    episode, result = scripted_episode("transfer_cube", 3, cameras=("top", "angle"), height=24, width=32,
-                                       episode_len=30)
+    episode, result = scripted_episode(
+        "transfer_cube", 3, cameras=("top", "angle"), height=24, width=32, episode_len=30
+    )
     assert len(episode) == 30
-    assert episode.images["top"].shape == (30, 24, 32, 3) and set(episode.cameras) == {"top", "angle"}
+    assert episode.images["top"].shape == (30, 24, 32, 3)
+    assert set(episode.cameras) == {"top", "angle"}
     # obs[0] is the reset observation: the start pose and the cube where seed 3 put it.
     np.testing.assert_allclose(episode.qpos[0], start_qpos(), atol=1e-12)
-    np.testing.assert_array_equal(episode.env_state[0], scripted_episode("transfer_cube", 3, cameras=(),
-                                                                         episode_len=1)[0].env_state[0])
+    short, _ = scripted_episode("transfer_cube", 3, cameras=(), episode_len=1)
+    np.testing.assert_array_equal(episode.env_state[0], short.env_state[0])
     # Grippers of the actions are the scripted commands: closed at t=0, opening after.
     assert episode.action[0, 6] == 0.0 and 0.0 < episode.action[29, 13] < 1.0
 

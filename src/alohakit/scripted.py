@@ -77,7 +77,8 @@ def interpolate(waypoints: list[Waypoint], t: float) -> np.ndarray:
         if a.t <= t < b.t:
             frac = (t - a.t) / (b.t - a.t)
             xyz = np.add(a.xyz, frac * np.subtract(b.xyz, a.xyz))
-            quat = slerp(np.asarray(a.quat, dtype=np.float64), np.asarray(b.quat, dtype=np.float64), frac)
+            quat = slerp(np.asarray(a.quat, dtype=np.float64), np.asarray(b.quat, dtype=np.float64),
+                         frac)
             gripper = a.gripper + frac * (b.gripper - a.gripper)
             return np.array([*xyz, *quat, gripper])
     w = waypoints[-1]
@@ -175,7 +176,9 @@ class ScriptedPolicy:
 
     def __init__(self, task: str, object_pose: np.ndarray, start: np.ndarray) -> None:
         if task not in _WAYPOINTS:
-            raise ValueError(f"no scripted policy for task {task!r}; valid: {', '.join(_WAYPOINTS)}")
+            raise ValueError(
+                f"no scripted policy for task {task!r}; valid: {', '.join(_WAYPOINTS)}"
+            )
         self.left, self.right = _WAYPOINTS[task](np.asarray(object_pose), np.asarray(start))
 
     def action(self, t: int) -> np.ndarray:
@@ -185,7 +188,9 @@ class ScriptedPolicy:
 # ------------------------------------------------------------------------------ episodes
 
 
-def mocap_rollout(task: str, seed: int, episode_len: int = 400) -> tuple[np.ndarray, np.ndarray, dict]:
+def mocap_rollout(
+    task: str, seed: int, episode_len: int = 400
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """Runs the scripted policy in the mocap env (physics only).
 
     Returns:

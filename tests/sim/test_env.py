@@ -117,7 +117,8 @@ def test_mocap_start_targets_hold_the_arms_still(mocap_env):
     for _ in range(20):
         obs, *_ = mocap_env.step(action)
     # The targets satisfy the welds at the start pose, so the arms barely move.
-    np.testing.assert_allclose(obs["qpos"][[0, 1, 2, 7, 8, 9]], obs0["qpos"][[0, 1, 2, 7, 8, 9]], atol=0.02)
+    big_joints = [0, 1, 2, 7, 8, 9]  # waist, shoulder, elbow of each arm
+    np.testing.assert_allclose(obs["qpos"][big_joints], obs0["qpos"][big_joints], atol=0.02)
 
 
 def test_mocap_control_moves_the_gripper(mocap_env):
@@ -126,7 +127,9 @@ def test_mocap_control_moves_the_gripper(mocap_env):
     gripper = mocap_env._robot.gripper_bodies
     before = mocap_env.data.xpos[gripper].copy()  # (2, 3)
     lift = np.array([0.0, 0.0, 0.05])
-    action = np.concatenate([start[0, :3] + lift, start[0, 3:], [1.0], start[1, :3] - lift, start[1, 3:], [1.0]])
+    action = np.concatenate(
+        [start[0, :3] + lift, start[0, 3:], [1.0], start[1, :3] - lift, start[1, 3:], [1.0]]
+    )
     for _ in range(40):
         obs, *_ = mocap_env.step(action)
     moved = mocap_env.data.xpos[gripper] - before

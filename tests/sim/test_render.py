@@ -62,3 +62,21 @@ def test_fast_and_stock_settings():
     stock.close()
     with pytest.raises(ValueError, match="render setting"):
         make_env("transfer_cube", render="pretty")
+
+
+def test_clear_error_when_no_gl_backend_works(monkeypatch):
+    from alohakit.sim import render
+
+    monkeypatch.setattr(render, "_working_backend", None)
+    monkeypatch.setattr(render, "_backend_candidates", lambda: ("no_such_backend",))
+    with pytest.raises(RuntimeError, match="no_such_backend.*libosmesa6.*cameras=\\(\\)"):
+        make_env("transfer_cube", cameras=("top",), height=8, width=8)
+
+
+def test_backend_choice_follows_mujoco_gl(monkeypatch):
+    from alohakit.sim import render
+
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    assert render._backend_candidates() == ("osmesa",)
+    monkeypatch.delenv("MUJOCO_GL")
+    assert render._backend_candidates() == ("egl", "osmesa")

@@ -47,7 +47,8 @@ def _between_fingers(env, arm):
 def test_transfer_cube_stage_truth_table():
     env = make_env("transfer_cube", cameras=())
     cube, table = _geom(env, "red_box"), _geom(env, "table")
-    left, right = _geom(env, "vx300s_left/10_left_gripper_finger"), _geom(env, "vx300s_right/10_right_gripper_finger")
+    left = _geom(env, "vx300s_left/10_left_gripper_finger")
+    right = _geom(env, "vx300s_right/10_right_gripper_finger")
     for touch_right, touch_left, on_table in itertools.product([False, True], repeat=3):
         pairs = set()
         if touch_right:
@@ -68,11 +69,15 @@ def test_transfer_cube_stage_truth_table():
 def test_insertion_stage_truth_table():
     env = make_env("insertion", cameras=())
     g = {n: _geom(env, n) for n in ("red_peg", "pin", "socket-2", "table")}
-    left, right = _geom(env, "vx300s_left/10_left_gripper_finger"), _geom(env, "vx300s_right/10_right_gripper_finger")
-    for tl, tr, peg_table, socket_table, peg_socket, pin in itertools.product([False, True], repeat=6):
+    left = _geom(env, "vx300s_left/10_left_gripper_finger")
+    right = _geom(env, "vx300s_right/10_right_gripper_finger")
+    combos = itertools.product([False, True], repeat=6)
+    for tl, tr, peg_table, socket_table, peg_socket, pin in combos:
         pairs = set()
         for cond, a, b in [
-            (tl, left, g["socket-2"]), (tr, g["red_peg"], right), (peg_table, g["red_peg"], g["table"]),
+            (tl, left, g["socket-2"]),
+            (tr, g["red_peg"], right),
+            (peg_table, g["red_peg"], g["table"]),
             (socket_table, g["socket-2"], g["table"]), (peg_socket, g["red_peg"], g["socket-2"]),
             (pin, g["red_peg"], g["pin"]),
         ]:

@@ -40,7 +40,8 @@ class _Robot:
             return int(model.joint(name).dofadr[0])
 
         arm_joints = [f"vx300s_{arm}/{j}" for arm in ARMS for j in ARM_JOINTS]  # 12
-        fingers = [f"vx300s_{arm}/{f}" for arm in ARMS for f in ("left_finger", "right_finger")]  # 4
+        sides = ("left_finger", "right_finger")
+        fingers = [f"vx300s_{arm}/{f}" for arm in ARMS for f in sides]  # 4
         self.arm_qpos = np.array([qadr(n) for n in arm_joints])
         self.arm_dof = np.array([dadr(n) for n in arm_joints])
         self.finger_qpos = np.array([qadr(n) for n in fingers])
@@ -109,7 +110,9 @@ class AlohaSimEnv(gym.Env):
         if control not in CONTROLS:
             raise ValueError(f"unknown control {control!r}; valid controls: {', '.join(CONTROLS)}")
         if isinstance(cameras, str):
-            raise ValueError(f"cameras must be a sequence of names, e.g. ('top',), got the string {cameras!r}")
+            raise ValueError(
+                f"cameras must be a sequence of names, e.g. ('top',), got the string {cameras!r}"
+            )
         if episode_len < 1:
             raise ValueError(f"episode_len must be >= 1, got {episode_len}")
         self.task_name = task
@@ -123,9 +126,9 @@ class AlohaSimEnv(gym.Env):
         self._n_substeps = round(DT / self.model.opt.timestep)  # 10 with the default 0.002 s
         self._task = TASK_CLASSES[task](self.model)
         self._robot = _Robot(self.model)
-        self._renderer = (
-            CameraRenderer(self.model, self.cameras, height, width, render) if self.cameras else None
-        )
+        self._renderer = None
+        if self.cameras:
+            self._renderer = CameraRenderer(self.model, self.cameras, height, width, render)
         if control == "mocap":
             self._mocap_ids = [int(self.model.body(f"mocap_{arm}").mocapid[0]) for arm in ARMS]
             self._weld_ids = self._find_welds()
@@ -160,7 +163,8 @@ class AlohaSimEnv(gym.Env):
         for arm in ARMS:
             mocap_body = self.model.body(f"mocap_{arm}").id
             for i in range(self.model.neq):
-                if self.model.eq_type[i] == mujoco.mjtEq.mjEQ_WELD and self.model.eq_obj1id[i] == mocap_body:
+                is_weld = self.model.eq_type[i] == mujoco.mjtEq.mjEQ_WELD
+                if is_weld and self.model.eq_obj1id[i] == mocap_body:
                     welds.append(i)
                     break
             else:
@@ -202,7 +206,8 @@ class AlohaSimEnv(gym.Env):
         expected = STATE_DIM if self.control == "joint" else MOCAP_ACTION_DIM
         if action.shape != (expected,) or not np.all(np.isfinite(action)):
             raise ValueError(
-                f"{self.control} env action must be {expected} finite numbers, got shape {action.shape}"
+                f"{self.control} env action must be {expected} finite numbers, "
+                f"got shape {action.shape}"
             )
         if self.control == "joint":
             a = action.reshape(2, 7)
@@ -239,7 +244,11 @@ class AlohaSimEnv(gym.Env):
         }
 
     def _info(self, stage: int) -> dict:
-        return {"is_success": self._max_stage == MAX_REWARD, "max_reward": self._max_stage, "reward": stage}
+        return {
+            "is_success": self._max_stage == MAX_REWARD,
+            "max_reward": self._max_stage,
+            "reward": stage,
+        }
 
     def _apply_mocap(self, a: np.ndarray) -> None:
         """a: (2, 8) per arm xyz, quat wxyz, gripper normalized."""
@@ -271,4 +280,5 @@ class AlohaSimEnv(gym.Env):
         """(2, 7) current mocap targets, per arm xyz + quat wxyz, left first (mocap env)."""
         if self.control != "mocap":
             raise ValueError("mocap_pose() exists only in the mocap env (control='mocap')")
-        return np.concatenate([self.data.mocap_pos[self._mocap_ids], self.data.mocap_quat[self._mocap_ids]], axis=1)
+        ids = self._mocap_ids
+        return np.concatenate([self.data.mocap_pos[ids], self.data.mocap_quat[ids]], axis=1)

@@ -87,7 +87,9 @@ class CameraRenderer:
         settings: str = "fast",
     ) -> None:
         if settings not in RENDER_SETTINGS:
-            raise ValueError(f"unknown render setting {settings!r}; valid: {', '.join(RENDER_SETTINGS)}")
+            raise ValueError(
+                f"unknown render setting {settings!r}; valid: {', '.join(RENDER_SETTINGS)}"
+            )
         if height < 1 or width < 1:
             raise ValueError(f"image size must be positive, got height={height} width={width}")
         names = [model.camera(i).name for i in range(model.ncam)]

@@ -13,8 +13,8 @@ import mujoco
 
 from alohakit.sim.assets import model_path
 
-# Weld impedance of the two mocap-to-gripper welds (the one physics fix; REFERENCE section 1).
-# Why: MuJoCo solves all constraints together, and a constraint with impedance d is
+# Weld impedance of the two mocap-to-gripper welds (the one physics fix; REFERENCE section
+# 1). Why: MuJoCo solves all constraints together, and a constraint with impedance d is
 # regularized by (1 - d) / d times its effective inverse mass, so when constraints conflict
 # the softer one gives way. gym-aloha ships the welds at d = 0.25 ("0.25 0.25 0.001"), about
 # 30x softer than the joints' frictionloss rows (default d = 0.9..0.95), and every arm joint
@@ -23,10 +23,11 @@ from alohakit.sim.assets import model_path
 # its target by up to 38 mm and 40 degrees (median 29 degrees), so it came down on the cube
 # with one finger and knocked it away (7/30 successes, REFERENCE section 1). The 0.9..0.95
 # of REFERENCE's trial still left up to 19 degrees on the right wrist: 166/200 transfer and
-# 151/200 insertion successes after the replay. At d = 0.99 the weld dominates the friction rows: under 2 mm and 7
-# degrees at worst, median 0.5 degrees, and 200/200 seeded episodes of each task succeed
-# after the joint-space replay (benchmarks/bench_scripted_success.py). Only the mocap model
-# gets this; the joint-space model, whose replay is recorded, stays as shipped.
+# 151/200 insertion successes after the replay. At d = 0.99 the weld dominates the friction
+# rows: under 2 mm and 7 degrees at worst, median 0.5 degrees, and 200/200 seeded episodes
+# of each task succeed after the joint-space replay (benchmarks/bench_scripted_success.py).
+# Only the mocap model gets this; the joint-space model, whose replay is recorded, stays as
+# shipped.
 MOCAP_WELD_SOLIMP = (0.99, 0.99, 0.001, 0.5, 2.0)
 
 
@@ -47,6 +48,8 @@ def _fix_mocap_physics(spec: mujoco.MjSpec) -> None:
     """Edits that make the scripted mocap rollouts succeed on MuJoCo 3 (see the constants)."""
     welds = [eq for eq in spec.equalities if eq.type == mujoco.mjtEq.mjEQ_WELD]
     if len(welds) != 2:
-        raise RuntimeError(f"expected the 2 mocap welds in the end-effector model, found {len(welds)}")
+        raise RuntimeError(
+            f"expected the 2 mocap welds in the end-effector model, found {len(welds)}"
+        )
     for weld in welds:
         weld.solimp = MOCAP_WELD_SOLIMP

@@ -57,8 +57,8 @@ class Task:
 
     def sample_object_pose(self, rng: np.random.Generator) -> np.ndarray:
         """(S,) object poses drawn uniformly from the ranges: per object xyz, quat wxyz."""
-        poses = [np.concatenate([rng.uniform(obj.low, obj.high), IDENTITY_QUAT]) for obj in self.objects]
-        return np.concatenate(poses)
+        poses = [rng.uniform(obj.low, obj.high) for obj in self.objects]  # xyz per object
+        return np.concatenate([np.concatenate([xyz, IDENTITY_QUAT]) for xyz in poses])
 
     def set_object_pose(self, data: mujoco.MjData, pose: np.ndarray) -> None:
         """Writes (S,) poses (env_state layout) into ``data.qpos``; zeroes their velocity."""
@@ -72,7 +72,9 @@ class Task:
             xyz, quat = pose[7 * i : 7 * i + 3], pose[7 * i + 3 : 7 * i + 7]
             norm = np.linalg.norm(quat)
             if norm < 1e-9:
-                raise ValueError(f"{self.name}: object {i} quaternion is zero; use wxyz, e.g. 1 0 0 0")
+                raise ValueError(
+                    f"{self.name}: object {i} quaternion is zero; use wxyz, e.g. 1 0 0 0"
+                )
             data.qpos[addr : addr + 3] = xyz
             data.qpos[addr + 3 : addr + 7] = quat / norm
         for obj in self.objects:
@@ -132,7 +134,10 @@ class Insertion(Task):
     """Left arm grasps the socket, right arm the peg; the peg goes into the socket."""
 
     name = "insertion"
-    objects = (ObjectSpec("red_peg_joint", *PEG_RANGE), ObjectSpec("blue_socket_joint", *SOCKET_RANGE))
+    objects = (
+        ObjectSpec("red_peg_joint", *PEG_RANGE),
+        ObjectSpec("blue_socket_joint", *SOCKET_RANGE),
+    )
 
     def __init__(self, model: mujoco.MjModel) -> None:
         super().__init__(model)
@@ -144,7 +149,8 @@ class Insertion(Task):
         table = (self._table,)
         left = self._touch(pairs, self._socket, self._left)
         right = self._touch(pairs, self._peg, self._right)
-        lifted = not self._touch(pairs, self._peg, table) and not self._touch(pairs, self._socket, table)
+        on_table = self._touch(pairs, self._peg, table) or self._touch(pairs, self._socket, table)
+        lifted = not on_table
         reward = 0
         if left and right:
             reward = 1
