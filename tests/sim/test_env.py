@@ -76,6 +76,13 @@ def test_truncation_after_episode_len():
     env.close()
 
 
+def test_step_before_reset_is_refused():
+    env = make_env("transfer_cube", cameras=())
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(start_qpos())
+    env.close()
+
+
 def test_bad_actions_and_arguments(joint_env, mocap_env):
     joint_env.reset(seed=0)
     with pytest.raises(ValueError, match="14 finite"):

@@ -134,6 +134,7 @@ class AlohaSimEnv(gym.Env):
             self._weld_ids = self._find_welds()
         self._steps = 0
         self._max_stage = 0
+        self._was_reset = False
         self.observation_space = spaces.Dict(
             {
                 "qpos": spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float64),
@@ -196,12 +197,14 @@ class AlohaSimEnv(gym.Env):
             self._robot.set_gripper_ctrl(d, np.zeros(2))
         mujoco.mj_forward(m, d)
         self._steps = 0
-        self._max_stage = 0
+        self._was_reset = True
         stage = self._task.reward(d)
         self._max_stage = stage
         return self._observation(), self._info(stage)
 
     def step(self, action):
+        if not self._was_reset:
+            raise RuntimeError(f"{self.task_name} env: call reset() before the first step()")
         action = np.asarray(action, dtype=np.float64)
         expected = STATE_DIM if self.control == "joint" else MOCAP_ACTION_DIM
         if action.shape != (expected,) or not np.all(np.isfinite(action)):
