@@ -80,6 +80,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, help="episode folder (default: write synthetic episodes)")
     parser.add_argument("--preset", default="cpu", choices=sorted(PRESETS))
+    parser.add_argument("--episodes", type=int, default=4, help="synthetic episodes to write")
+    parser.add_argument("--steps", type=int, default=100, help="steps per synthetic episode")
     parser.add_argument("--batches", type=int, default=40, help="batches timed per loader mode")
     parser.add_argument("--train-steps", type=int, default=5, help="training steps timed")
     parser.add_argument("--workers", type=int, default=2, help="worker processes of the lazy mode")
@@ -92,7 +94,7 @@ def main() -> None:
         data = args.data
         if data is None:
             data = Path(tmp)
-            write_synthetic(data, episodes=4, steps=100, cameras=cfg.cameras)
+            write_synthetic(data, episodes=args.episodes, steps=args.steps, cameras=cfg.cameras)
         paths = list_episodes(data)
         stats = compute_dataset_stats(paths, use_env_state=cfg.env_state_dim > 0)
         common = dict(cameras=cfg.cameras, image_size=cfg.image_size, chunk_size=cfg.chunk_size, stats=stats,
@@ -100,6 +102,9 @@ def main() -> None:
         start = time.perf_counter()
         eager = ChunkDataset(paths, in_memory=True, **common)
         decode_s = time.perf_counter() - start
+        start = time.perf_counter()
+        ChunkDataset(paths, in_memory=True, decode_workers=0, **common)
+        serial_s = time.perf_counter() - start
         lazy = ChunkDataset(paths, in_memory=False, **common)
         b = cfg.batch_size
         rates = {
@@ -111,7 +116,8 @@ def main() -> None:
 
     print(f"data: {len(paths)} episodes, {len(eager)} frames, cameras {cfg.cameras} -> {cfg.image_size}; "
           f"preset {args.preset}, batch {b}, {args.threads} torch threads")
-    print(f"decoding all frames into memory once: {decode_s:.1f} s ({len(eager) / decode_s:.0f} frames/s)")
+    print(f"decoding all frames into memory once: {decode_s:.1f} s ({len(eager) / decode_s:.0f} frames/s; "
+          f"in this process alone {serial_s:.1f} s)")
     print(f"{'training step (fwd+bwd+AdamW)':32s} {train:9.1f} samples/s")
     for name, rate in rates.items():
         print(f"{'loader, ' + name:32s} {rate:9.1f} samples/s  = {rate / train:6.1f} x the training step")
