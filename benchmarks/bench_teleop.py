@@ -1,0 +1,114 @@
+"""Teleop loop rate with four emulated arms on four pseudo-terminals and four synthetic
+640x480 camera streams (issue 3, "Measurements").
+
+Each cycle does what recording does: read both followers (one sync read each), read both
+leaders, send both followers their clamped goals (one sync write each) and take the
+newest frame of every camera. The loop runs twice in the same process for the same time:
+on alohakit's deadline timer, and the original's way (sleep DT after the work), so the
+comparison is on the same machine at the same moment.
+
+By default the emulated motors run in a child process, as real motors do not share the
+host's CPU; ``--same-process`` runs them in this one.
+
+    python benchmarks/bench_teleop.py --seconds 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import time
+
+import numpy as np
+
+from alohakit.hardware import ceremony
+from alohakit.hardware.arm import open_arms
+from alohakit.hardware.cameras import CameraGroup, SyntheticCamera
+from alohakit.hardware.emulated import emulated_rig
+from alohakit.hardware.loop import DeadlineLoop, LoopStats, LoopSummary
+from alohakit.hardware.rig import load_rig, parse_rig, rig_to_dict
+from alohakit.hardware.safety import GuardedArm
+from alohakit.hardware.teleop import Teleop
+from alohakit.data.episode import REAL_CAMERAS
+from alohakit.robot import DT
+
+TARGET_RATE_HZ, TARGET_P99_MS = 49.5, 25.0
+
+
+def _serve(conn, time_constant_s: float) -> None:
+    with emulated_rig(load_rig(), time_constant_s=time_constant_s) as (rig, _):
+        conn.send(rig_to_dict(rig))
+        conn.recv()  # until the parent is done
+
+
+def _measure_deadline(teleop: Teleop, cameras: CameraGroup, seconds: float) -> tuple[LoopSummary, np.ndarray, float]:
+    loop = DeadlineLoop(cycles=round(seconds / DT))
+    work = []
+    cpu = time.process_time()
+    for _ in loop:
+        start = time.perf_counter()
+        teleop.step()
+        cameras.read()
+        work.append(time.perf_counter() - start)
+    cpu_per_cycle = (time.process_time() - cpu) / len(work)
+    return loop.stats.summary(), np.array(work), cpu_per_cycle
+
+
+def _measure_sleep_after_work(teleop: Teleop, cameras: CameraGroup, seconds: float) -> LoopSummary:
+    stats = LoopStats()
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        stats.starts.append(time.perf_counter())
+        teleop.step()
+        cameras.read()
+        time.sleep(DT)
+    return stats.summary()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="length of each measured run (default 60)")
+    parser.add_argument("--same-process", action="store_true", help="run the emulated motors in this process")
+    parser.add_argument("--time-constant", type=float, default=0.05, help="emulated motors' lag (s)")
+    args = parser.parse_args()
+
+    if args.same_process:
+        ctx = emulated_rig(load_rig(), time_constant_s=args.time_constant)
+        rig, _ = ctx.__enter__()
+        child = None
+    else:
+        parent, child_end = mp.Pipe()
+        child = mp.get_context("fork").Process(target=_serve, args=(child_end, args.time_constant), daemon=True)
+        child.start()
+        rig = parse_rig(parent.recv(), "<emulated>")
+    cameras = CameraGroup([SyntheticCamera(name, 640, 480, fps=30, seed=i) for i, name in enumerate(REAL_CAMERAS)])
+    specs = [*rig.pair("leader"), *rig.pair("follower")]
+    with open_arms(specs) as arms, cameras:
+        guards = [GuardedArm(a, rig.safety) for a in arms]
+        leaders, followers = guards[:2], guards[2:]
+        ceremony.opening(leaders, followers, rig.safety.gripper_current_limit, timeout_s=10)
+        for g in followers:
+            g.set_watchdog(True)
+        teleop = Teleop(leaders, followers)
+        where = "this process" if args.same_process else "a child process"
+        print(f"4 emulated arms (motors in {where}), 4 synthetic 640x480 cameras at 30 fps, "
+              f"{args.seconds:g} s per run")
+        deadline, work, cpu = _measure_deadline(teleop, cameras, args.seconds)
+        original = _measure_sleep_after_work(teleop, cameras, args.seconds)
+    if child is not None:
+        parent.send("stop")
+        child.join(timeout=5)
+    else:
+        ctx.__exit__(None, None, None)
+    print(f"work per cycle: median {np.median(work) * 1e3:.1f} ms, p99 {np.percentile(work, 99) * 1e3:.1f} ms "
+          f"(4 sync reads, 2 sync writes, 4 camera frames); CPU of this process {cpu * 1e3:.1f} ms "
+          f"per cycle (camera threads included{'' if args.same_process else ', emulators excluded'})")
+    print(f"deadline timer (alohakit): {deadline.line()}")
+    print(f"sleep(DT) after the work:  {original.line()}")
+    ok = deadline.rate_hz >= TARGET_RATE_HZ and deadline.p99_period_ms <= TARGET_P99_MS
+    print(f"target: mean >= {TARGET_RATE_HZ} Hz and p99 period <= {TARGET_P99_MS} ms: "
+          f"{'met' if ok else 'NOT met'} (mean {deadline.rate_hz:.2f} Hz, p99 {deadline.p99_period_ms:.1f} ms)")
+
+
+if __name__ == "__main__":
+    main()
