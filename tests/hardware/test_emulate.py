@@ -1,0 +1,46 @@
+"""alohakit emulate in its own process, and teleop / record --sim against the rig file it
+writes, through the CLI."""
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from alohakit import cli
+from alohakit.data.hdf5 import EpisodeFile
+from alohakit.hardware import ceremony
+from alohakit.hardware.rig import load_rig
+
+
+@pytest.fixture(autouse=True)
+def quick_ceremony(monkeypatch):
+    monkeypatch.setattr(ceremony, "START_MOVE_S", 0.3)
+    monkeypatch.setattr(ceremony, "GRIPPER_MOVE_S", 0.1)
+    monkeypatch.setattr(ceremony, "REST_MOVE_S", 0.3)
+
+
+def test_emulate_then_teleop_and_record_sim(tmp_path, capsys):
+    rig_file = tmp_path / "emulated.toml"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "alohakit", "emulate", "--out", str(rig_file), "--seconds", "60",
+         "--time-constant", "0.03"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while "serving" not in (line := proc.stdout.readline()):
+            assert line and time.monotonic() < deadline, "alohakit emulate did not start"
+        rig = load_rig(rig_file)
+        assert all(a.port.startswith("/dev/pts/") for a in rig.arms.values())
+        assert set(rig.cameras.values()) == {"synthetic"}
+        assert cli.main(["teleop", "--rig", str(rig_file), "--seconds", "0.6"]) == 0
+        out = capsys.readouterr().out
+        assert "teleop:" in out and "Hz over 30 cycles" in out
+        assert cli.main(["record", "--rig", str(rig_file), "--sim", "transfer_cube", "--episodes", "1",
+                         "--steps", "20", "--out", str(tmp_path / "sim"), "--view", "none",
+                         "--height", "48", "--width", "64"]) == 0
+        ep = EpisodeFile(tmp_path / "sim" / "episode_0.hdf5")
+        assert ep.length == 20 and ep.attrs["sim"] and ep.attrs["task"] == "transfer_cube"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
