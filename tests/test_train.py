@@ -173,7 +173,8 @@ def test_grad_clip_and_bf16_take_effect(tmp_path, write_episodes):
     bf16 = train(policy, _cfg(data, 3, precision="bf16", **cfg), tmp_path / "bf16")
     losses, reference = np.asarray(bf16.history["train"])[:, 1], np.asarray(plain.history["train"])[:, 1]
     assert np.all(np.isfinite(losses)) and not np.array_equal(losses, reference)
-    np.testing.assert_allclose(losses, reference, rtol=0.1)
+    # Step 1 is the same weights and batch in both runs: only the precision differs.
+    assert losses[0] == pytest.approx(reference[0], rel=0.05)
 
 
 def test_parse_override_types_and_errors():
