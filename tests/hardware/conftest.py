@@ -4,6 +4,7 @@ import contextlib
 
 import pytest
 
+from alohakit.hardware import ceremony
 from alohakit.hardware.arm import open_arms
 from alohakit.hardware.emulated import emulated_rig
 from alohakit.hardware.rig import load_rig
@@ -11,7 +12,7 @@ from alohakit.hardware.safety import GuardedArm
 
 
 @contextlib.contextmanager
-def guarded_rig(trajectory=None, timeout_ms=50, retries=3, time_constant_s=0.03, **options):
+def _guarded_rig(trajectory=None, timeout_ms=50, retries=3, time_constant_s=0.03, **options):
     """(emulated rig, {name: emulator}, [leader_l, leader_r], [follower_l, follower_r]).
 
     The bus timeout is longer than the 10 ms default: the emulator threads share two
@@ -26,6 +27,14 @@ def guarded_rig(trajectory=None, timeout_ms=50, retries=3, time_constant_s=0.03,
 
 
 @pytest.fixture
-def rig4():
-    with guarded_rig() as r:
-        yield r
+def guarded_rig():
+    """The context manager that emulates the shipped rig: ``with guarded_rig(...) as ...``."""
+    return _guarded_rig
+
+
+@pytest.fixture
+def quick_ceremony(monkeypatch):
+    """Shorter ceremony moves than REFERENCE's 1.5 s / 0.5 s, to keep the tests short."""
+    monkeypatch.setattr(ceremony, "START_MOVE_S", 0.3)
+    monkeypatch.setattr(ceremony, "GRIPPER_MOVE_S", 0.1)
+    monkeypatch.setattr(ceremony, "REST_MOVE_S", 0.3)

@@ -8,7 +8,6 @@ from alohakit.hardware import ceremony
 from alohakit.hardware.arm import radians_to_ticks
 from alohakit.robot import START_ARM_POSE
 
-from conftest import guarded_rig
 
 MASTERS = [1, 2, 4, 6, 7, 8, 9]
 ARM = [1, 2, 4, 6, 7, 8]
@@ -29,7 +28,7 @@ def _ticks(arm, angles):
     return list(radians_to_ticks(np.asarray(angles), arm.direction, arm.offset))
 
 
-def test_opening_register_writes_exactly():
+def test_opening_register_writes_exactly(guarded_rig):
     with guarded_rig() as (rig, emus, leaders, followers):
         how = ceremony.opening(leaders, followers, current_limit=200, timeout_s=5)
         assert how == "gesture"  # the emulated operator closed both leader grippers
@@ -76,7 +75,7 @@ def test_opening_register_writes_exactly():
                 assert lo[k] <= value <= hi[k]
 
 
-def test_key_start_and_timeout():
+def test_key_start_and_timeout(guarded_rig):
     with guarded_rig(operator=False) as (rig, emus, leaders, followers):
         ceremony.setup(leaders, followers, 200)
         assert ceremony.wait_for_start(leaders, start_requested=lambda: True) == "key"
@@ -94,7 +93,7 @@ def test_key_start_and_timeout():
         assert ceremony.wait_for_start(leaders, timeout_s=0.5) == "gesture"
 
 
-def test_closing_register_writes():
+def test_closing_register_writes(guarded_rig):
     with guarded_rig(operator=False) as (rig, emus, leaders, followers):
         ceremony.setup(leaders, followers, 200)
         for emu in emus.values():

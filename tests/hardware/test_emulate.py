@@ -9,15 +9,14 @@ import pytest
 
 from alohakit import cli
 from alohakit.data.hdf5 import EpisodeFile
-from alohakit.hardware import ceremony
 from alohakit.hardware.rig import load_rig
 
 
-@pytest.fixture(autouse=True)
-def quick_ceremony(monkeypatch):
-    monkeypatch.setattr(ceremony, "START_MOVE_S", 0.3)
-    monkeypatch.setattr(ceremony, "GRIPPER_MOVE_S", 0.1)
-    monkeypatch.setattr(ceremony, "REST_MOVE_S", 0.3)
+pytestmark = pytest.mark.usefixtures("quick_ceremony")
+
+
+# The emulator process shares two loaded cores with the tests: allow slow replies.
+SLOW_BUS = ["--timeout-ms", "50", "--retries", "3"]
 
 
 def test_emulate_then_teleop_and_record_sim(tmp_path, capsys):
@@ -33,12 +32,12 @@ def test_emulate_then_teleop_and_record_sim(tmp_path, capsys):
         rig = load_rig(rig_file)
         assert all(a.port.startswith("/dev/pts/") for a in rig.arms.values())
         assert set(rig.cameras.values()) == {"synthetic"}
-        assert cli.main(["teleop", "--rig", str(rig_file), "--seconds", "0.6"]) == 0
+        assert cli.main(["teleop", "--rig", str(rig_file), "--seconds", "0.6", *SLOW_BUS]) == 0
         out = capsys.readouterr().out
         assert "teleop:" in out and "Hz over 30 cycles" in out
         assert cli.main(["record", "--rig", str(rig_file), "--sim", "transfer_cube", "--episodes", "1",
                          "--steps", "20", "--out", str(tmp_path / "sim"), "--view", "none",
-                         "--height", "48", "--width", "64"]) == 0
+                         "--height", "48", "--width", "64", *SLOW_BUS]) == 0
         ep = EpisodeFile(tmp_path / "sim" / "episode_0.hdf5")
         assert ep.length == 20 and ep.attrs["sim"] and ep.attrs["task"] == "transfer_cube"
     finally:

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from alohakit.evaluate import rollout
-from alohakit.hardware import ceremony
 from alohakit.hardware.arm import radians_to_ticks
 from alohakit.hardware.emulated import emulated_rig
 from alohakit.hardware.real_env import make_real_env
@@ -15,11 +14,7 @@ from alohakit.robot import START_ARM_POSE
 CAMS = ("cam_high", "cam_low")
 
 
-@pytest.fixture(autouse=True)
-def quick_ceremony(monkeypatch):
-    monkeypatch.setattr(ceremony, "START_MOVE_S", 0.3)
-    monkeypatch.setattr(ceremony, "GRIPPER_MOVE_S", 0.1)
-    monkeypatch.setattr(ceremony, "REST_MOVE_S", 0.3)
+pytestmark = pytest.mark.usefixtures("quick_ceremony")
 
 
 @pytest.fixture

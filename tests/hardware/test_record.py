@@ -7,12 +7,10 @@ import pytest
 
 from alohakit.data.dataset import ChunkDataset, compute_dataset_stats, list_episodes
 from alohakit.data.hdf5 import EpisodeFile, write_episode
-from alohakit.hardware import ceremony
 from alohakit.hardware.cameras import CameraGroup, SyntheticCamera
 from alohakit.hardware.recording import RecordSettings, decide, next_index, record_session
 from alohakit.hardware.safety import SafeStop
 
-from conftest import guarded_rig
 
 CAMS = ("cam_high", "cam_left_wrist")
 
@@ -49,15 +47,10 @@ def _existing(tmp_path):
     return (tmp_path / "episode_0.hdf5").read_bytes()
 
 
-@pytest.fixture(autouse=True)
-def quick_ceremony(monkeypatch):
-    """Shorter ceremony moves than REFERENCE's 1.5 s / 0.5 s, to keep the tests short."""
-    monkeypatch.setattr(ceremony, "START_MOVE_S", 0.3)
-    monkeypatch.setattr(ceremony, "GRIPPER_MOVE_S", 0.1)
-    monkeypatch.setattr(ceremony, "REST_MOVE_S", 0.3)
+pytestmark = pytest.mark.usefixtures("quick_ceremony")
 
 
-def test_record_by_gestures_never_overwrites_and_loads_for_training(tmp_path):
+def test_record_by_gestures_never_overwrites_and_loads_for_training(tmp_path, guarded_rig):
     before = _existing(tmp_path)
     settings = RecordSettings(task="demo", episodes=2, steps=25, out_dir=tmp_path)
     # No keys: the emulated operator's gestures start and keep each episode.
@@ -83,7 +76,7 @@ def test_record_by_gestures_never_overwrites_and_loads_for_training(tmp_path):
     assert next_index(tmp_path) == 3
 
 
-def test_redo_by_key_and_ctrl_c_keeps_earlier_episodes(tmp_path):
+def test_redo_by_key_and_ctrl_c_keeps_earlier_episodes(tmp_path, guarded_rig):
     settings = RecordSettings(task="demo", episodes=3, steps=20, out_dir=tmp_path)
     # poll() is asked once per cycle: by the opening until a key starts it, by the
     # episode once per step, by the decision until a verdict. Start, 20 steps, keep;

@@ -6,22 +6,16 @@ import numpy as np
 import pytest
 
 from alohakit.data.hdf5 import EpisodeFile
-from alohakit.hardware import ceremony
 from alohakit.hardware.recording import RecordSettings
 from alohakit.hardware.sim_teleop import FileView, make_view, sim_teleop_session
 from alohakit.sim import make_env
 
-from conftest import guarded_rig
 
 
-@pytest.fixture(autouse=True)
-def quick_ceremony(monkeypatch):
-    monkeypatch.setattr(ceremony, "START_MOVE_S", 0.3)
-    monkeypatch.setattr(ceremony, "GRIPPER_MOVE_S", 0.1)
-    monkeypatch.setattr(ceremony, "REST_MOVE_S", 0.3)
+pytestmark = pytest.mark.usefixtures("quick_ceremony")
 
 
-def test_sim_teleop_records_an_episode_that_replays_to_the_same_state(tmp_path):
+def test_sim_teleop_records_an_episode_that_replays_to_the_same_state(tmp_path, guarded_rig):
     env = make_env("transfer_cube", cameras=("top",), height=48, width=64)
     settings = RecordSettings(task="transfer_cube", episodes=1, steps=40, out_dir=tmp_path / "eps")
     view = FileView(tmp_path / "view.jpg", period_s=0.05)

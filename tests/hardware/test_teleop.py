@@ -13,7 +13,6 @@ from alohakit.hardware.arm import radians_to_ticks
 from alohakit.hardware.safety import SafeStop, stop_safely
 from alohakit.hardware.teleop import Teleop, run_teleop
 
-from conftest import guarded_rig
 
 MASTERS = [1, 2, 4, 6, 7, 8, 9]
 
@@ -32,7 +31,7 @@ def _place(emu, arm, angles):
         emu.set_position(motor, float(tick))
 
 
-def test_leader_joints_and_gripper_reach_the_follower():
+def test_leader_joints_and_gripper_reach_the_follower(guarded_rig):
     with guarded_rig(operator=False) as (rig, emus, leaders, followers):
         _start(leaders, followers)
         lead = np.array([0.05, -0.03, 0.04, 0.02, -0.05, 0.06, -0.38])  # gripper -> +0.026 rad
@@ -56,7 +55,7 @@ def test_leader_joints_and_gripper_reach_the_follower():
         np.testing.assert_allclose(sample.qpos[:6], 0.0, atol=2e-3)
 
 
-def test_a_far_leader_is_followed_by_steps():
+def test_a_far_leader_is_followed_by_steps(guarded_rig):
     with guarded_rig(operator=False) as (rig, emus, leaders, followers):
         _start(leaders, followers)
         far = np.array([1.0, 0, 0, 0, 0, 0, 0.0])
@@ -67,7 +66,7 @@ def test_a_far_leader_is_followed_by_steps():
         assert "follower_left: waist 0 at the limit, 1 by step" in tele.clamp_report()
 
 
-def test_dropped_reply_is_retried_and_the_loop_continues():
+def test_dropped_reply_is_retried_and_the_loop_continues(guarded_rig):
     with guarded_rig(operator=False) as (rig, emus, leaders, followers):
         _start(leaders, followers)
         tele = Teleop(leaders, followers)
@@ -80,7 +79,7 @@ def test_dropped_reply_is_retried_and_the_loop_continues():
         assert reads == 31  # one sync read per cycle, plus the retry
 
 
-def test_a_silent_motor_stops_the_loop_safely(caplog):
+def test_a_silent_motor_stops_the_loop_safely(caplog, guarded_rig):
     with guarded_rig(operator=False, timeout_ms=20, retries=1) as (rig, emus, leaders, followers):
         _start(leaders, followers)
         tele = Teleop(leaders, followers)
@@ -106,7 +105,7 @@ def test_a_silent_motor_stops_the_loop_safely(caplog):
         assert np.max(np.abs(np.subtract(present, goal))) <= 3
 
 
-def test_an_overload_shutdown_is_detected_and_reported():
+def test_an_overload_shutdown_is_detected_and_reported(guarded_rig):
     with guarded_rig(operator=False) as (rig, emus, leaders, followers):
         _start(leaders, followers)
         tele = Teleop(leaders, followers)
@@ -126,7 +125,7 @@ def test_an_overload_shutdown_is_detected_and_reported():
         assert emus["follower_left"].register(9, "Hardware_Error_Status") == 0
 
 
-def test_watchdog_stops_a_quiet_host_and_is_rearmed():
+def test_watchdog_stops_a_quiet_host_and_is_rearmed(guarded_rig):
     with guarded_rig(operator=False) as (rig, emus, leaders, followers):
         _start(leaders, followers)
         g = followers[0]

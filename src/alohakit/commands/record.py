@@ -25,7 +25,7 @@ from alohakit.hardware.cameras import rig_cameras
 from alohakit.hardware.recording import RecordSettings, record_session
 from alohakit.hardware.rig import load_rig
 from alohakit.hardware.safety import GuardedArm, SafeStop
-from alohakit.commands.teleop import add_sim_arguments, keys_if_terminal
+from alohakit.commands.teleop import add_bus_arguments, add_sim_arguments, bus_options, keys_if_terminal
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,6 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compression", choices=COMPRESSIONS, default=DEFAULT_COMPRESSION,
                         help=f"image filter in the HDF5 files (default {DEFAULT_COMPRESSION})")
     parser.add_argument("--seed", type=int, default=0, help="with --sim: seed of the first episode")
+    add_bus_arguments(parser)
     add_sim_arguments(parser)
 
 
@@ -72,7 +73,7 @@ def _record_real(args, rig, settings, keys):
     cameras = rig_cameras(rig.cameras, tuple(args.cameras) if args.cameras else None,
                           rig.safety.camera_stale_ms / 1e3, height, width)
     specs = [*rig.pair("leader"), *rig.pair("follower")]
-    with open_arms(specs) as arms, cameras:
+    with open_arms(specs, **bus_options(args)) as arms, cameras:
         guards = [GuardedArm(a, rig.safety) for a in arms]
         return record_session(guards[:2], guards[2:], cameras, settings,
                               rig.safety.gripper_current_limit, keys, say=print)
@@ -84,7 +85,7 @@ def _record_sim(args, rig, settings, keys):
 
     env = make_env(args.sim, cameras=(args.camera,), height=args.height, width=args.width,
                    episode_len=args.steps)
-    with open_arms(list(rig.pair("leader"))) as arms:
+    with open_arms(list(rig.pair("leader")), **bus_options(args)) as arms:
         leaders = [GuardedArm(a, rig.safety) for a in arms]
         view = make_view(args.view, env, args.view_file)
         try:

@@ -28,6 +28,18 @@ from alohakit.hardware.safety import GuardedArm, SafeStop, stop_safely
 from alohakit.hardware.teleop import Teleop, run_teleop
 
 
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """The motor-bus options shared with ``alohakit record``."""
+    parser.add_argument("--timeout-ms", type=float, default=10.0,
+                        help="motor reply timeout beyond the wire time, per attempt (default 10)")
+    parser.add_argument("--retries", type=int, default=2,
+                        help="retries of a failed motor transaction before the safe stop (default 2)")
+
+
+def bus_options(args: argparse.Namespace) -> dict:
+    return {"timeout_ms": args.timeout_ms, "retries": args.retries}
+
+
 def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     """The sim-follower options shared with ``alohakit record --sim``."""
     parser.add_argument("--sim", default=None, metavar="TASK",
@@ -50,6 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="real followers: teleoperate this long, then close (default: until Ctrl-C)")
     parser.add_argument("--steps", type=int, default=400,
                         help="with --sim: steps per sim episode before the scene resets (default 400)")
+    add_bus_arguments(parser)
     add_sim_arguments(parser)
 
 
@@ -62,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     if args.sim:
         return _run_sim(args, rig)
     specs = [*rig.pair("leader"), *rig.pair("follower")]
-    with open_arms(specs) as arms:
+    with open_arms(specs, **bus_options(args)) as arms:
         guards = [GuardedArm(a, rig.safety) for a in arms]
         leaders, followers = guards[:2], guards[2:]
         print("opening: arms to the start pose; then close both leader grippers (or press Enter)")
@@ -104,7 +117,7 @@ def _run_sim(args, rig) -> int:
 
     env = make_env(args.sim, cameras=(args.camera,), height=args.height, width=args.width,
                    episode_len=args.steps)
-    with open_arms(list(rig.pair("leader"))) as arms:
+    with open_arms(list(rig.pair("leader")), **bus_options(args)) as arms:
         leaders = [GuardedArm(a, rig.safety) for a in arms]
         view = make_view(args.view, env, args.view_file)
         if args.view == "file":
