@@ -46,10 +46,12 @@ def _conv_bn(x: torch.Tensor, conv: nn.Conv2d, bn: FrozenBatchNorm2d) -> torch.T
 
 def _block(x: torch.Tensor, block: BasicBlock) -> torch.Tensor:
     """torchvision BasicBlock.forward with each conv+bn pair folded."""
-    out = F.relu(_conv_bn(x, block.conv1, block.bn1))
+    # in-place ReLU/add: a convolution's backward never reads its output, and fresh
+    # activation buffers are what costs at 480x640 (page faults on every new allocation)
+    out = _conv_bn(x, block.conv1, block.bn1).relu_()
     out = _conv_bn(out, block.conv2, block.bn2)
     identity = x if block.downsample is None else _conv_bn(x, block.downsample[0], block.downsample[1])
-    return F.relu(out + identity)
+    return out.add_(identity).relu_()
 
 
 class Backbone(nn.Module):
@@ -95,7 +97,7 @@ class Backbone(nn.Module):
         if not self.fold_batch_norm:
             x = b.maxpool(b.relu(b.bn1(b.conv1(x))))
             return b.layer4(b.layer3(b.layer2(b.layer1(x))))
-        x = b.maxpool(F.relu(_conv_bn(x, b.conv1, b.bn1)))
+        x = b.maxpool(_conv_bn(x, b.conv1, b.bn1).relu_())
         for layer in (b.layer1, b.layer2, b.layer3, b.layer4):
             for block in layer:
                 x = _block(x, block)

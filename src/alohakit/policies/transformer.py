@@ -13,6 +13,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from alohakit.policies.dropout import Dropout
+from alohakit.policies.dropout import dropout as apply_dropout
+
 
 class Attention(nn.Module):
     """Multi-head attention with separate q/k/v projections.
@@ -45,10 +48,28 @@ class Attention(nn.Module):
         q = self.q_proj(query).view(b, lq, h, d // h).transpose(1, 2)  # (B, h, Lq, dh)
         k = self.k_proj(key).view(b, lk, h, d // h).transpose(1, 2)  # (B, h, Lk, dh)
         v = self.v_proj(value).view(b, lk, h, d // h).transpose(1, 2)  # (B, h, Lk, dh)
-        mask = None if key_pad is None else ~key_pad[:, None, None, :]  # (B, 1, 1, Lk), True = attend
-        p = self.dropout if self.training else 0.0
-        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p)  # (B, h, Lq, dh)
+        if torch.is_grad_enabled():
+            out = self._attend_explicit(q, k, v, key_pad)
+        else:
+            # inference: the fused CPU kernel is the fastest forward
+            mask = None if key_pad is None else ~key_pad[:, None, None, :]  # (B, 1, 1, Lk), True = attend
+            out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, h, Lq, dh)
         return self.out_proj(out.transpose(1, 2).reshape(b, lq, d))  # (B, Lq, D)
+
+    def _attend_explicit(
+        self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, key_pad: torch.Tensor | None
+    ) -> torch.Tensor:
+        """softmax(q k^T / sqrt(dh)) v with dropout on the weights, in the inputs' dtype.
+
+        For training on CPU this beats F.scaled_dot_product_attention: with dropout it takes
+        its math path, which upcasts bf16 to fp32, and its fused backward is slow in bf16
+        (measured 3x slower than these three ops, benchmarks/bench_act_speed.py).
+        """
+        scores = (q * q.shape[-1] ** -0.5) @ k.transpose(-2, -1)  # (B, h, Lq, Lk)
+        if key_pad is not None:
+            scores = scores.masked_fill(key_pad[:, None, None, :], float("-inf"))
+        weights = apply_dropout(scores.softmax(dim=-1), self.dropout, self.training)
+        return weights @ v  # (B, h, Lq, dh)
 
 
 class FeedForward(nn.Module):
@@ -58,10 +79,10 @@ class FeedForward(nn.Module):
         super().__init__()
         self.linear1 = nn.Linear(d_model, dim_feedforward)
         self.linear2 = nn.Linear(dim_feedforward, d_model)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.linear2(self.dropout(F.relu(self.linear1(x))))
+        return self.linear2(self.dropout(F.relu(self.linear1(x), inplace=True)))  # (linear never reads its output)
 
 
 class EncoderLayer(nn.Module):
@@ -73,8 +94,8 @@ class EncoderLayer(nn.Module):
         self.ffn = FeedForward(d_model, dim_feedforward, dropout)
         self.norm1 = nn.LayerNorm(d_model)
         self.norm2 = nn.LayerNorm(d_model)
-        self.dropout1 = nn.Dropout(dropout)
-        self.dropout2 = nn.Dropout(dropout)
+        self.dropout1 = Dropout(dropout)
+        self.dropout2 = Dropout(dropout)
         self.pre_norm = pre_norm
 
     def forward(self, x: torch.Tensor, pos: torch.Tensor, key_pad: torch.Tensor | None) -> torch.Tensor:
@@ -100,9 +121,9 @@ class DecoderLayer(nn.Module):
         self.norm1 = nn.LayerNorm(d_model)
         self.norm2 = nn.LayerNorm(d_model)
         self.norm3 = nn.LayerNorm(d_model)
-        self.dropout1 = nn.Dropout(dropout)
-        self.dropout2 = nn.Dropout(dropout)
-        self.dropout3 = nn.Dropout(dropout)
+        self.dropout1 = Dropout(dropout)
+        self.dropout2 = Dropout(dropout)
+        self.dropout3 = Dropout(dropout)
         self.pre_norm = pre_norm
 
     def forward(

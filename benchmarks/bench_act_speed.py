@@ -1,0 +1,328 @@
+"""ACT speed on this CPU: training step and batch-1 control step, ours vs LeRobot (issue 4, part 8).
+
+Cases (each in its own subprocess, so peak memory is per case):
+  paper-1cam fp32 / bf16   the paper preset, one 480x640 camera (the targets: train step
+                           <= 2.0 s, control step <= 65 ms; LeRobot 0.4.4: 6.1 s, 195 ms)
+  paper-4cam fp32 / bf16   the paper preset with 4 cameras (the real rig)
+  cpu fp32 / bf16          the cpu preset (one 120x160 camera)
+
+A training step is forward + loss + backward + fused AdamW step at batch 8 on a prepared
+batch (no data loading). A control step is one `ACTPolicy.select_action` with temporal
+ensembling (m = 0.01), so the model runs every step: preprocessing, model, ensembling.
+
+bf16 is allowed only if it leaves the loss curve unchanged, so the script also trains a
+small model (the cpu preset's architecture on 96x128 images) on one fixed synthetic task
+three times from the same initialization and data order: fp32, fp32 with another noise
+seed (the noise floor: dropout and CVAE sampling), and bf16 autocast with the first seed.
+The bf16 curve passes when its distance to the fp32 curve is within the noise floor.
+
+With --lerobot-python PATH (a venv with lerobot==0.4.4), LeRobot's ACT runs on the same
+shapes in a subprocess of the same run and the ratios are printed.
+
+The machine may be shared: each figure is the median of a few iterations, wall time and
+process CPU time are both printed; with other jobs running, CPU time at 1 thread is the
+steadier measure.
+
+Usage:
+  python benchmarks/bench_act_speed.py                       # all cases, 2 threads
+  python benchmarks/bench_act_speed.py --cases paper-1cam-bf16 cpu-fp32 --iters 3
+  python benchmarks/bench_act_speed.py --curve-only --curve-steps 150
+  python benchmarks/bench_act_speed.py --lerobot-python /work/venv-lerobot/bin/python
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from alohakit.policies.act import act_loss, build_act
+from alohakit.policies.act_policy import ACTPolicy
+from alohakit.policies.config import ACTConfig, make_config
+
+CASES = {
+    "paper-1cam-fp32": ("paper", ("top",), "fp32"),
+    "paper-1cam-bf16": ("paper", ("top",), "bf16"),
+    "paper-4cam-fp32": ("paper", ("cam_high", "cam_low", "cam_left_wrist", "cam_right_wrist"), "fp32"),
+    "paper-4cam-bf16": ("paper", ("cam_high", "cam_low", "cam_left_wrist", "cam_right_wrist"), "bf16"),
+    "cpu-fp32": ("cpu", ("top",), "fp32"),
+    "cpu-bf16": ("cpu", ("top",), "bf16"),
+}
+# LeRobot 0.4.4 on this CPU, REFERENCE section 3 (fp32, 2 threads): train step s, policy call ms
+LEROBOT_REFERENCE = {"paper-1cam": (6.1, 195.0)}
+
+
+def synthetic_batch(cfg: ACTConfig, batch_size: int, seed: int) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    k = cfg.chunk_size
+    batch = {
+        "qpos": torch.randn(batch_size, cfg.state_dim, generator=g),
+        "action": torch.randn(batch_size, k, cfg.action_dim, generator=g),
+        "is_pad": torch.zeros(batch_size, k, dtype=torch.bool),
+    }
+    if cfg.cameras:
+        batch["images"] = torch.randint(0, 256, (batch_size, len(cfg.cameras), 3, *cfg.image_size),
+                                        generator=g, dtype=torch.uint8)
+    return batch
+
+
+def train_step_fn(model, optimizer, cfg: ACTConfig, precision: str):
+    def step(batch):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+            out = model(batch)
+            loss, logs = act_loss(out, batch, cfg)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        return logs
+
+    return step
+
+
+def timed(fn, iters: int, warmup: int = 1) -> tuple[float, float]:
+    """Median wall and median process-CPU seconds of `fn()` over `iters` calls."""
+    for _ in range(warmup):
+        fn()
+    walls, cpus = [], []
+    for _ in range(iters):
+        w, c = time.perf_counter(), time.process_time()
+        fn()
+        walls.append(time.perf_counter() - w)
+        cpus.append(time.process_time() - c)
+    return statistics.median(walls), statistics.median(cpus)
+
+
+def run_case(name: str, iters: int, control_iters: int) -> dict:
+    """One case in this process: train step, control step, peak RSS."""
+    preset, cameras, precision = CASES[name]
+    cfg = make_config(preset, cameras=cameras)
+    torch.manual_seed(0)
+    model = build_act(cfg).train()
+    optimizer = torch.optim.AdamW(model.param_groups(cfg.lr, cfg.lr_backbone, cfg.weight_decay), fused=True)
+    batch = synthetic_batch(cfg, cfg.batch_size, seed=0)
+    step = train_step_fn(model, optimizer, cfg, precision)
+    train_wall, train_cpu = timed(lambda: step(batch), iters)
+
+    stats = {key: {"mean": [0.0] * 14, "std": [1.0] * 14} for key in ("qpos", "action")}
+    policy = ACTPolicy(model, cfg, stats, temporal_ensemble_m=0.01, precision=precision)
+    rng = np.random.default_rng(0)
+    h, w = cfg.image_size
+    obs = {"qpos": rng.normal(size=14),
+           "images": {cam: rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for cam in cameras}}
+    policy.reset()
+    control_wall, control_cpu = timed(lambda: policy.select_action(obs), control_iters, warmup=2)
+    return {
+        "case": name, "threads": torch.get_num_threads(),
+        "train_s": train_wall, "train_cpu_s": train_cpu,
+        "control_ms": 1e3 * control_wall, "control_cpu_ms": 1e3 * control_cpu,
+        "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+    }
+
+
+# ---------------------------------------------------------------- loss-curve check (fp32 vs bf16)
+
+
+def curve_task(cfg: ACTConfig, n_samples: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    """A learnable toy task: a bright square's column and row give the phase of a sinusoidal
+    14-d trajectory; qpos is the trajectory now, the action chunk its next k steps."""
+    g = torch.Generator().manual_seed(seed)
+    h, w = cfg.image_size
+    k = cfg.chunk_size
+    phase = torch.rand(n_samples, generator=g) * 2 * np.pi  # (N,)
+    t = torch.arange(k + 1, dtype=torch.float32)  # (k+1,)
+    joints = torch.arange(14, dtype=torch.float32) * 0.3  # (14,)
+    traj = torch.sin(0.08 * t[None, :, None] + phase[:, None, None] + joints)  # (N, k+1, 14)
+    images = torch.randint(0, 40, (n_samples, 1, 3, h, w), generator=g, dtype=torch.uint8)
+    cols = (phase / (2 * np.pi) * (w - 12)).long()
+    rows = ((torch.cos(phase) + 1) / 2 * (h - 12)).long()
+    for i in range(n_samples):
+        images[i, 0, :, rows[i]:rows[i] + 12, cols[i]:cols[i] + 12] = 255
+    return {"qpos": traj[:, 0], "action": traj[:, 1:], "images": images,
+            "is_pad": torch.zeros(n_samples, k, dtype=torch.bool)}
+
+
+def train_curve(cfg: ACTConfig, data, steps: int, precision: str, noise_seed: int, init_state) -> list[float]:
+    model = build_act(cfg)
+    model.load_state_dict(init_state)
+    model.train()
+    optimizer = torch.optim.AdamW(model.param_groups(cfg.lr, cfg.lr_backbone, cfg.weight_decay), fused=True)
+    step = train_step_fn(model, optimizer, cfg, precision)
+    order = torch.Generator().manual_seed(123)  # the same batches for every run
+    torch.manual_seed(noise_seed)  # dropout and CVAE sampling
+    n = data["qpos"].shape[0]
+    losses = []
+    for _ in range(steps):
+        idx = torch.randint(0, n, (cfg.batch_size,), generator=order)
+        logs = step({key: value[idx] for key, value in data.items()})
+        losses.append(logs["l1"].item())
+    return losses
+
+
+def smooth(values: list[float], window: int) -> np.ndarray:
+    v = np.asarray(values)
+    return np.convolve(v, np.ones(window) / window, mode="valid")
+
+
+def curve_check(steps: int) -> dict:
+    cfg = make_config("cpu", image_size=(96, 128), chunk_size=20, lr=1e-4, lr_backbone=1e-4, kl_weight=10.0)
+    data = curve_task(cfg, n_samples=256)
+    torch.manual_seed(0)
+    init_state = build_act(cfg).state_dict()
+    runs = {
+        "fp32": train_curve(cfg, data, steps, "fp32", noise_seed=1, init_state=init_state),
+        "fp32-other-seed": train_curve(cfg, data, steps, "fp32", noise_seed=2, init_state=init_state),
+        "bf16": train_curve(cfg, data, steps, "bf16", noise_seed=1, init_state=init_state),
+    }
+    window = max(5, steps // 10)
+    ref = smooth(runs["fp32"], window)
+    floor = np.abs(smooth(runs["fp32-other-seed"], window) - ref)
+    diff = np.abs(smooth(runs["bf16"], window) - ref)
+    return {"steps": steps, "window": window, "curves": runs,
+            "noise_floor_mean": float(floor.mean()), "bf16_diff_mean": float(diff.mean()),
+            "first_l1": float(ref[0]), "last_l1": float(ref[-1]),
+            "passes": bool(diff.mean() <= 1.5 * floor.mean())}
+
+
+# ---------------------------------------------------------------- LeRobot 0.4.4 on the same shapes
+
+LEROBOT_SCRIPT = textwrap.dedent('''
+    import json, statistics, sys, time, resource
+    import torch
+    torch.set_num_threads(int(sys.argv[1]))
+    cameras, iters = int(sys.argv[2]), int(sys.argv[3])
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    names = [f"observation.images.cam{i}" for i in range(cameras)]
+    feats = {"observation.state": PolicyFeature(type=FeatureType.STATE, shape=(14,))}
+    feats.update({n: PolicyFeature(type=FeatureType.VISUAL, shape=(3, 480, 640)) for n in names})
+    # the paper's Table, as our paper preset (7 decoder layers: LeRobot's default is 1)
+    cfg = ACTConfig(input_features=feats,
+                    output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(14,))},
+                    chunk_size=100, n_action_steps=1, dim_model=512, n_heads=8, dim_feedforward=3200,
+                    n_encoder_layers=4, n_decoder_layers=7, n_vae_encoder_layers=4, kl_weight=10.0,
+                    dropout=0.1, pretrained_backbone_weights=None, temporal_ensemble_coeff=0.01)
+    policy = ACTPolicy(cfg)
+    policy.train()
+    opt = torch.optim.AdamW(policy.parameters(), lr=1e-5, weight_decay=1e-4)
+    b = 8
+    batch = {"observation.state": torch.randn(b, 14), "action": torch.randn(b, 100, 14),
+             "action_is_pad": torch.zeros(b, 100, dtype=torch.bool)}
+    batch.update({n: torch.rand(b, 3, 480, 640) for n in names})
+    def step():
+        loss, _ = policy.forward(batch)
+        opt.zero_grad(); loss.backward(); opt.step()
+    def timed(fn, n, warmup=1):
+        for _ in range(warmup): fn()
+        w = []
+        for _ in range(n):
+            t = time.perf_counter(); fn(); w.append(time.perf_counter() - t)
+        return statistics.median(w)
+    train = timed(step, iters)
+    policy.eval(); policy.reset()
+    obs = {"observation.state": torch.randn(1, 14)}
+    obs.update({n: torch.rand(1, 3, 480, 640) for n in names})
+    with torch.inference_mode():
+        control = timed(lambda: policy.select_action(obs), max(5, iters * 3), warmup=2)
+    print(json.dumps({"train_s": train, "control_ms": 1e3 * control,
+                      "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}))
+''')
+
+
+def run_lerobot(python: str, threads: int, cameras: int, iters: int) -> dict | None:
+    result = subprocess.run([python, "-c", LEROBOT_SCRIPT, str(threads), str(cameras), str(iters)],
+                            capture_output=True, text=True)
+    if result.returncode != 0:
+        print(f"LeRobot run failed ({python}):\n{result.stderr[-2000:]}")
+        return None
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+# ---------------------------------------------------------------- driver
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--cases", nargs="+", choices=sorted(CASES), default=list(CASES),
+                        help="which cases to time (default: all)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2, the targets' setting)")
+    parser.add_argument("--iters", type=int, default=3, help="timed training steps per case (median)")
+    parser.add_argument("--control-iters", type=int, default=10, help="timed control steps per case (median)")
+    parser.add_argument("--curve-steps", type=int, default=150, help="steps of each loss-curve run")
+    parser.add_argument("--skip-curve", action="store_true", help="skip the fp32/bf16 loss-curve check")
+    parser.add_argument("--curve-only", action="store_true", help="run only the loss-curve check")
+    parser.add_argument("--lerobot-python", help="python of a venv with lerobot==0.4.4: time LeRobot's ACT too")
+    parser.add_argument("--one-case", help=argparse.SUPPRESS)  # internal: run one case, print JSON
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    if args.one_case:
+        print(json.dumps(run_case(args.one_case, args.iters, args.control_iters)))
+        return 0
+
+    print(f"torch {torch.__version__}, {args.threads} threads; the machine may be shared: medians, "
+          f"wall and CPU time\n")
+    results = {}
+    if not args.curve_only:
+        print(f"{'case':18} {'train step s':>12} {'(cpu s)':>8} {'control ms':>11} {'(cpu ms)':>9} {'peak GB':>8}")
+        for name in args.cases:
+            cmd = [sys.executable, __file__, "--one-case", name, "--threads", str(args.threads),
+                   "--iters", str(args.iters), "--control-iters", str(args.control_iters)]
+            out = subprocess.run(cmd, capture_output=True, text=True)
+            if out.returncode != 0:
+                print(f"{name:18} failed:\n{out.stderr[-2000:]}")
+                continue
+            r = results[name] = json.loads(out.stdout.strip().splitlines()[-1])
+            print(f"{name:18} {r['train_s']:12.2f} {r['train_cpu_s']:8.2f} {r['control_ms']:11.1f} "
+                  f"{r['control_cpu_ms']:9.1f} {r['peak_rss_gb']:8.2f}", flush=True)
+
+        peers = {}
+        if args.lerobot_python:
+            for label, cams in (("paper-1cam", 1), ("paper-4cam", 4)):
+                if any(name.startswith(label) for name in results):
+                    peers[label] = run_lerobot(args.lerobot_python, args.threads, cams, args.iters)
+                    if peers[label]:
+                        p = peers[label]
+                        print(f"lerobot {label:10} {p['train_s']:12.2f} {'':8} {p['control_ms']:11.1f} "
+                              f"{'':9} {p['peak_rss_gb']:8.2f}", flush=True)
+        print("\nratios (peer / ours; > 1 means we are faster)")
+        for name, r in results.items():
+            label = name.rsplit("-", 1)[0]
+            peer = peers.get(label)
+            source = "LeRobot measured in this run"
+            if peer is None and label in LEROBOT_REFERENCE:
+                peer = dict(zip(("train_s", "control_ms"), LEROBOT_REFERENCE[label]))
+                source = "LeRobot figure of REFERENCE section 3 (not this run)"
+            if peer:
+                print(f"  {name:18} train {peer['train_s'] / r['train_s']:5.2f}x   "
+                      f"control {peer['control_ms'] / r['control_ms']:5.2f}x   ({source})")
+        if "paper-1cam-bf16" in results or "paper-1cam-fp32" in results:
+            print("\ntargets (paper preset, 1 camera): train step <= 2.0 s, control step <= 65 ms")
+
+    if not args.skip_curve:
+        print(f"\nloss-curve check: cpu-preset architecture, 96x128, k 20, {args.curve_steps} steps, "
+              f"same init and batches")
+        c = curve_check(args.curve_steps)
+        w = c["window"]
+        for name, losses in c["curves"].items():
+            s = smooth(losses, w)
+            marks = " ".join(f"{v:.3f}" for v in s[:: max(1, len(s) // 8)])
+            print(f"  {name:16} smoothed L1 ({w}-step window): {marks}")
+        print(f"  mean |fp32(seed 2) - fp32(seed 1)| = {c['noise_floor_mean']:.4f} (noise floor)")
+        print(f"  mean |bf16(seed 1) - fp32(seed 1)| = {c['bf16_diff_mean']:.4f}")
+        print(f"  L1 {c['first_l1']:.3f} -> {c['last_l1']:.3f};  bf16 leaves the curve unchanged: "
+              f"{'yes' if c['passes'] else 'NO'} (within 1.5x the noise floor)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

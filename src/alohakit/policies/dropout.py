@@ -1,0 +1,69 @@
+"""Dropout with a cheaper mask, for CPU training speed (issue 4, part 8).
+
+Mask generation is 8-10 % of a LeRobot ACT training step on our CPU (REFERENCE section 3):
+`bernoulli_` draws one random number per element, and mixed-dtype multiplies by a bool
+mask are not vectorized. Here one 64-bit draw of torch's default generator gives four
+16-bit (or two 32-bit) lanes; a few in-place integer ops turn each lane into the bit
+pattern of 1.0 or 0.0 in the activation's own dtype, so the mask multiply is a plain
+same-dtype product. `random_()` on int64 fills bits 0..62 uniformly; each lane keeps its
+low 15 (or 31) bits, uniform, and is kept when they are >= round(p * 2^15). So the drop
+probability is p rounded to a multiple of 2^-15 (0.1 becomes 0.100006 in bf16, exact to
+5e-10 in fp32), which no training run can tell apart. Seeding torch seeds it.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+_LANE_TYPES = {2: torch.int16, 4: torch.int32, 8: torch.int64}  # float itemsize -> same-size int
+
+
+def keep_mask(shape: torch.Size, p: float, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, float]:
+    """Random 0/1 mask in `dtype` with P(0) = p rounded, and the matching 1 / P(1) scale."""
+    n = shape.numel()
+    itemsize = torch.finfo(dtype).bits // 8
+    lane_type = _LANE_TYPES[itemsize]
+    per_word = 8 // itemsize
+    top = 8 * itemsize - 1  # random bits used per lane
+    threshold = round(p * 2**top)
+    words = torch.empty((n + per_word - 1) // per_word, dtype=torch.int64, device=device).random_()
+    lanes = words.view(lane_type)[:n]
+    lanes.bitwise_and_(2**top - 1)  # uniform on 0 .. 2^top - 1
+    lanes.sub_(threshold)  # negative iff dropped
+    lanes.bitwise_right_shift_(top)  # arithmetic shift: -1 dropped, 0 kept
+    lanes.bitwise_not_()  # 0 dropped, all ones kept
+    lanes.bitwise_and_(torch.ones((), dtype=dtype).view(lane_type).item())  # the bits of 1.0
+    return lanes.view(dtype).view(shape), 1.0 / (1.0 - threshold / 2**top)
+
+
+class _DropoutFunction(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, p: float) -> torch.Tensor:
+        mask, scale = keep_mask(x.shape, p, x.dtype, x.device)
+        ctx.save_for_backward(mask)
+        ctx.scale = scale
+        return (x * mask).mul_(scale)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        (mask,) = ctx.saved_tensors
+        return (grad * mask).mul_(ctx.scale), None
+
+
+def dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
+    """Inverted dropout: zero each element with probability p, scale the rest by 1/(1-p)."""
+    if not training or p == 0.0:
+        return x
+    return _DropoutFunction.apply(x, p)
+
+
+class Dropout(nn.Module):
+    """Drop-in for nn.Dropout using `dropout` (no parameters, same state_dict)."""
+
+    def __init__(self, p: float) -> None:
+        super().__init__()
+        self.p = p
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return dropout(x, self.p, self.training)
