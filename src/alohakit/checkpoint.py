@@ -271,13 +271,11 @@ def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
 
 def plot_losses(history: dict[str, list[list[float]]], path: str | os.PathLike) -> None:
     """Training loss per step (and its running mean) and validation loss, log scale."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+    from matplotlib.figure import Figure  # no pyplot: leaves the caller's backend alone
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig = Figure(figsize=(8, 4.5))
+    ax = fig.subplots()
     if history["train"]:
         train = np.asarray(history["train"])  # (n, 4): step, loss, l1, kl
         ax.plot(train[:, 0], train[:, 1], color="tab:blue", alpha=0.25, lw=0.8)
@@ -294,7 +292,6 @@ def plot_losses(history: dict[str, list[list[float]]], path: str | os.PathLike) 
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def resolve_device(device: str, local_rank: int = 0) -> torch.device:
