@@ -50,8 +50,9 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--view-file", default="sim_view.jpg",
                         help="the JPEG that --view file refreshes (default %(default)s)")
     parser.add_argument("--camera", default="top", help="sim camera to show and record (default top)")
-    parser.add_argument("--height", type=int, default=480, help="sim image height (default 480)")
-    parser.add_argument("--width", type=int, default=640, help="sim image width (default 640)")
+    parser.add_argument("--height", type=int, default=480,
+                        help="image height: the sim camera, or the real frames of record (default 480)")
+    parser.add_argument("--width", type=int, default=640, help="image width (default 640)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
