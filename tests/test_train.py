@@ -155,6 +155,14 @@ def test_checkpoint_of_another_config_is_refused(tmp_path, write_episodes):
         load_policy(tmp_path / "b")
 
 
+def test_state_preset_needs_env_state_in_every_file(tmp_path, write_episodes):
+    write_episodes(tmp_path / "data", [9, 9], cameras=(), env_state_dim=7)
+    write_episodes(tmp_path / "plain", [9], cameras=())
+    (tmp_path / "plain" / "episode_0.hdf5").rename(tmp_path / "data" / "episode_2.hdf5")
+    with pytest.raises(ValueError, match=r"episode_2\.hdf5: env_state size 0 \(0 = absent\)"):
+        train(_state_policy(), _cfg(tmp_path / "data", 1), tmp_path / "run")
+
+
 def test_grad_clip_and_bf16_take_effect(tmp_path, write_episodes):
     data = tmp_path / "data"
     write_episodes(data, [20, 20], cameras=(), env_state_dim=7)
