@@ -77,7 +77,6 @@ class LeaderPuppeteer:
         self.leaders, self.trajectory = leaders, trajectory
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="leader-puppeteer", daemon=True)
-        self.released_s: float | None = None  # trajectory time while playing
 
     def start(self) -> LeaderPuppeteer:
         self._thread.start()
@@ -106,10 +105,9 @@ class LeaderPuppeteer:
         t, gesture = 0.0, 0
         while not self._stop.wait(DT):
             state = self._state()
-            if state == "held":
-                self.released_s = None
-                continue
             gesture = gesture + 1 if state == "gesture" else 0
+            if state == "held":
+                continue
             for k, (spec, emu) in enumerate(self.leaders):
                 if state == "gesture":  # open both grippers for 0.2 s, then close them
                     cal = spec.gripper_joint
@@ -122,7 +120,6 @@ class LeaderPuppeteer:
                 angles[6] = spec.gripper_joint.unnormalize(action[6])
                 self._set(spec, emu, angles)
             if state == "play":
-                self.released_s = t
                 t += DT
             else:
                 t = 0.0

@@ -29,7 +29,9 @@ from alohakit.robot import ACTION_DIM, DT, START_ARM_POSE
 
 log = logging.getLogger(__name__)
 
-MAX_REWARD = 4  # the interface's stage count; the real robot reports no reward
+#: The interface's stage count (alohakit.sim.tasks.MAX_REWARD, not imported: no MuJoCo
+#: on the robot's path); the real robot reports no reward.
+MAX_REWARD = 4
 
 
 class RealEnv:
