@@ -15,6 +15,7 @@ import json
 import logging
 import math
 import multiprocessing
+import multiprocessing.util
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -345,6 +346,9 @@ def _init_pool_worker(policy_factory: PolicyFactory, spec: EnvSpec, video_camera
     global _worker
     _worker = _RolloutWorker(policy_factory, spec, video_cameras)
     _set_torch_threads(1)
+    # Close the envs when the worker exits, before the interpreter's atexit hooks tear
+    # down EGL (a renderer freed after that fails with EGL_NOT_INITIALIZED).
+    multiprocessing.util.Finalize(_worker, _worker.close, exitpriority=10)
 
 
 def _pool_run(seed: int, video_path: str | None) -> Rollout:
