@@ -102,3 +102,23 @@ def test_slow_episode_defaults_to_redo():
 def test_settings_are_checked():
     with pytest.raises(ValueError, match="episodes >= 1"):
         RecordSettings(task="t", episodes=0, steps=10, out_dir=".")
+
+
+def test_a_stale_camera_stops_recording_safely(tmp_path, guarded_rig):
+    settings = RecordSettings(task="demo", episodes=1, steps=50, out_dir=tmp_path)
+    wrist = SyntheticCamera("cam_left_wrist", fps=60, seed=1)
+    cams = CameraGroup([SyntheticCamera("cam_high", fps=60), wrist], stale_after_s=0.1, height=48, width=64)
+
+    class HangAtStep5(Keys):
+        def poll(self):
+            key = super().poll()
+            if not self.script:
+                wrist.paused.set()  # the wrist camera stops delivering mid-episode
+            return key
+
+    with guarded_rig(operator=False) as (rig, emus, leaders, followers), cams:
+        with pytest.raises(SafeStop) as e:
+            record_session(leaders, followers, cams, settings, 200, keys=HangAtStep5(["", None, None]))
+    message = str(e.value)
+    assert "camera cam_left_wrist is stale" in message and "holding position" in message
+    assert not e.value.interrupted and list(tmp_path.iterdir()) == []
