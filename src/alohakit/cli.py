@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 #: verb -> (module under alohakit.commands, one-line help)
@@ -67,6 +68,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)
         return 130
+    except (ValueError, FileNotFoundError, FileExistsError, ConnectionError) as exc:
+        # Bad input and unreachable devices are the user's to fix: one line naming what and
+        # where (our errors say how to fix), not a traceback. Set ALOHAKIT_DEBUG=1 for it.
+        if os.environ.get("ALOHAKIT_DEBUG"):
+            raise
+        print(f"alohakit {args.verb}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
