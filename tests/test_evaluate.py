@@ -174,3 +174,69 @@ def test_parallel_rollouts_equal_serial_ones_and_videos_and_json(tmp_path):
     assert loaded["videos"] == [parallel[0].video, parallel[1].video]
     assert [r["seed"] for r in loaded["rollouts"]] == seeds
     assert loaded["successes"] == sum(r.success for r in serial)
+
+
+# --- alohakit eval on a real (tiny) run -------------------------------------------------
+
+EPISODE_LEN = 60
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """Two short scripted episodes (seeds 0, 1; too short to succeed, kept anyway) and a
+    tiny state-preset ACT trained 2 steps: the real recorder, trainer and checkpoint files,
+    at a size that takes seconds."""
+    import torch
+
+    from alohakit.data.recorder import RecordConfig, record
+    from alohakit.policies.config import make_config
+    from alohakit.train import TrainConfig, train
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("tiny_run")
+    config = RecordConfig(TASK, 2, cameras=("top",), height=32, width=32, episode_len=EPISODE_LEN,
+                          keep_failed=True)
+    record(root / "data", config, workers=1, progress=False)
+    policy = make_config("state", d_model=32, dim_feedforward=64, n_heads=2, enc_layers=1, dec_layers=1,
+                         vae_enc_layers=1, chunk_size=10, batch_size=4)
+    train(policy, TrainConfig(data_dir=str(root / "data"), steps=2, val_every=1, val_fraction=0.5, device="cpu"),
+          root / "run")
+    return root / "run"
+
+
+def test_eval_command_writes_results_and_video(tiny_run, tmp_path):
+    import imageio.v3 as iio
+
+    from alohakit.cli import main
+
+    out = tmp_path / "results.json"
+    argv = ["eval", "--run", str(tiny_run), "--episodes", "2", "--workers", "1", "--episode-len",
+            str(EPISODE_LEN), "--temporal-ensemble", "0.01", "--videos", "1", "--video-size", "48x64",
+            "--out", str(out)]
+    assert main(argv) == 0
+    results = json.loads(out.read_text())
+    assert results["task"] == TASK  # read from the training episodes
+    assert results["settings"]["mode"] == "te0.01"
+    assert results["settings"]["seeds"] == [ev.DEFAULT_EVAL_SEED, ev.DEFAULT_EVAL_SEED + 1]
+    assert [r["steps"] for r in results["rollouts"]] == [EPISODE_LEN, EPISODE_LEN]
+    (video,) = results["videos"]
+    assert iio.imread(video).shape == (EPISODE_LEN + 1, 48, 64, 3)
+
+
+def test_eval_rejects_training_seeds_and_another_task(tiny_run):
+    from alohakit.commands.evaluate import run_eval
+
+    with pytest.raises(ValueError, match="seeds of the training episodes"):
+        run_eval(tiny_run, episodes=3, seed=0, videos=0, episode_len=5)
+    with pytest.raises(ValueError, match="trained on transfer_cube"):
+        run_eval(tiny_run, task="insertion", episodes=1, videos=0, episode_len=5)
+
+
+def test_act_rollouts_equal_across_worker_counts(tiny_run, tmp_path):
+    from alohakit.commands.evaluate import run_eval
+
+    kwargs = dict(episodes=3, videos=0, episode_len=EPISODE_LEN, query_every=3)
+    serial = run_eval(tiny_run, workers=1, out=tmp_path / "s.json", **kwargs)
+    parallel = run_eval(tiny_run, workers=2, out=tmp_path / "p.json", **kwargs)
+    key = lambda res: [(r["seed"], r["max_reward"], r["return"]) for r in res["rollouts"]]  # noqa: E731
+    assert key(parallel) == key(serial)
