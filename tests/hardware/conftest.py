@@ -12,7 +12,7 @@ from alohakit.hardware.safety import GuardedArm
 
 
 @contextlib.contextmanager
-def _guarded_rig(trajectory=None, timeout_ms=50, retries=3, time_constant_s=0.03, **options):
+def _guarded_rig(trajectory=None, timeout_ms=100, retries=3, time_constant_s=0.03, **options):
     """(emulated rig, {name: emulator}, [leader_l, leader_r], [follower_l, follower_r]).
 
     The bus timeout is longer than the 10 ms default: the emulator threads share two
