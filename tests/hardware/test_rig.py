@@ -72,6 +72,7 @@ def _edit(mutate):
     (lambda d: d["arms"]["leader_left"]["gripper"].pop("gesture_closed_below"), "gesture_closed_below"),
     (lambda d: d["arms"]["leader_left"]["gripper"].update(gesture_closed_below=0.9), "gesture_closed_below"),
     (lambda d: d["arms"]["follower_left"].update(side="right"), "second follower on the right"),
+    (lambda d: d["arms"]["follower_left"]["joints"]["gripper"].update(model="XL430-W250"), "gripper.model"),
     (lambda d: d["safety"].update(watchdog_ms=30), "safety.watchdog_ms"),
     (lambda d: d["safety"].update(gripper_current_limit=0), "safety.gripper_current_limit"),
     (lambda d: d["safety"].update(max_step_deg="five"), "safety.max_step_deg"),

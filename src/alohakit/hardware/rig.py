@@ -269,6 +269,11 @@ def _arm(f: _Fields, name: str) -> ArmSpec:
     ):
         raise gf.error("gesture_closed_below", f"must lie between joint_close and joint_open, "
                        f"got {gesture}")
+    if role == "follower":
+        for j in joints:  # effort is recorded from Present_Current (REFERENCE section 4)
+            if "Present_Current" not in CONTROL_TABLES[j.model]:
+                raise jf.error(f"{j.name}.model", f"{j.model} has no current sensor; a follower "
+                               f"needs current-sensing motors (XM430-W350, XM540-W270)")
     ids = [i for j in joints for i in j.ids]
     dup = sorted({i for i in ids if ids.count(i) > 1})
     if dup:
