@@ -114,7 +114,8 @@ def gripper_closed(leader: GuardedArm) -> bool:
 def opening(leaders: list[GuardedArm], followers: list[GuardedArm], current_limit: int,
             start_requested: Callable[[], bool] | None = None,
             timeout_s: float | None = None) -> str:
-    """The opening ceremony; returns how the operator started ("gesture" or "key").
+    """The opening ceremony; returns how the operator started ("gesture" or "key"; "none"
+    without leaders, where nobody is waited for).
 
     Args:
         leaders, followers: the arms (either list may be empty: the sim teleop has no
@@ -127,11 +128,10 @@ def opening(leaders: list[GuardedArm], followers: list[GuardedArm], current_limi
     setup(leaders, followers, current_limit)
     arms = [*leaders, *followers]
     move(arms, [_pose(START_ARM_POSE)] * len(arms), START_MOVE_S)
-    grippers = [_pose(START_ARM_POSE, (g.arm.spec.gripper_joint.open + g.arm.spec.gripper_joint.close) / 2)
-                for g in leaders]
+    grippers = [_pose(START_ARM_POSE, g.arm.spec.gripper_joint.unnormalize(0.5)) for g in leaders]
     grippers += [_pose(START_ARM_POSE, g.arm.spec.gripper_joint.close) for g in followers]
     move(arms, grippers, GRIPPER_MOVE_S)
-    how = "key"
+    how = "none"
     if leaders:
         for g in leaders:
             g.arm.torque(False, GRIPPER)
