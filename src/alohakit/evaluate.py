@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from alohakit.data.video import tile
 from alohakit.robot import FPS
 
 logger = logging.getLogger(__name__)
@@ -153,7 +154,7 @@ def rollout(env, policy, seed: int, episode_len: int, on_frame: FrameSink | None
         on_frame(obs["images"])
     latencies = np.zeros(episode_len)
     total = 0.0
-    max_reward = int(info.get("max_reward", 0))
+    max_reward = int(info["max_reward"])
     steps = 0
     while steps < episode_len:
         start = time.perf_counter()
@@ -258,9 +259,9 @@ def rollout_seeds(seed: int, episodes: int, training_seeds: Iterable[int] = ()) 
 
 
 class VideoSink:
-    """Streams a rollout's frames to an mp4, the cameras tiled side by side, at 50 fps
-    (the control rate, so the video plays in real time). Streaming keeps memory flat: a
-    400-step episode at 480x640 would be 370 MB per camera in memory."""
+    """Streams a rollout's frames to an mp4, the cameras tiled as ``alohakit video`` tiles
+    an episode's, at 50 fps (the control rate: the video plays in real time). Streaming
+    keeps memory flat: 400 steps at 480x640 would be 370 MB per camera."""
 
     def __init__(self, path: str | Path, cameras: Sequence[str]):
         if not cameras:
@@ -272,14 +273,16 @@ class VideoSink:
     def __enter__(self) -> VideoSink:
         import imageio.v2 as imageio
 
-        self._writer = imageio.get_writer(self._path, fps=FPS, codec="libx264", macro_block_size=2)
+        # The settings of alohakit.data.video: tile() makes the sides even, so keep them.
+        self._writer = imageio.get_writer(self._path, fps=FPS, codec="libx264", quality=8, macro_block_size=1,
+                                          pixelformat="yuv420p")
         return self
 
     def __call__(self, images: dict[str, np.ndarray]) -> None:
         missing = [c for c in self._cameras if c not in images]
         if missing:
             raise ValueError(f"video {self._path}: observation lacks cameras {missing}, has {sorted(images)}")
-        self._writer.append_data(np.concatenate([images[c] for c in self._cameras], axis=1))  # (H, n*W, 3)
+        self._writer.append_data(tile([images[c] for c in self._cameras]))
 
     def __exit__(self, *exc) -> None:
         self._writer.close()
