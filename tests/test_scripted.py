@@ -80,6 +80,13 @@ def test_policy_starts_at_the_start_pose_and_reaches_the_object():
 def test_scripted_replay_succeeds(task, seed):
     episode, result = scripted_episode(task, seed, cameras=())
     assert result["success"] and result["max_reward"] == 4, result
+    if task == "transfer_cube":
+        # Still held in the air by the left gripper at the end, not dropped after a touch.
+        assert result["final_reward"] == 4, result
+    else:
+        # The peg ends inside the socket, in up to the pin (pin +-0.04 m, peg 0.12 m long).
+        peg, socket = episode.env_state[-1, :3], episode.env_state[-1, 7:10]
+        assert abs(peg[0] - socket[0]) < 0.105 and np.all(np.abs((peg - socket)[1:]) < 0.008)
     assert set(result) >= {"success", "max_reward", "mocap_success", "mocap_max_reward"}
     assert len(episode) == 400 and episode.images == {}
     expected = {"task": task, "seed": seed, "max_reward": 4, "success": True, "fps": 50}

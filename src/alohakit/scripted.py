@@ -120,8 +120,14 @@ def transfer_cube_waypoints(object_pose: np.ndarray, start: np.ndarray) -> tuple
         _wp(90, cube + [0, 0, 0.08], _RIGHT_PICK, 1),  # above the cube
         _wp(130, cube + [0, 0, -0.015], _RIGHT_PICK, 1),  # down around it
         _wp(170, cube + [0, 0, -0.015], _RIGHT_PICK, 0),  # close
-        _wp(200, meet + [0.05, 0, 0], _RIGHT_PICK, 0),  # lift towards the meeting point
-        _wp(220, meet, _RIGHT_PICK, 0),
+        # Lift to the meeting point over 70 steps. The public script takes 50 (t = 170..220);
+        # the joint-space replay's position servos (frictionloss up to 60 N m against kp
+        # 800-1600) then trail the mocap arm by up to 2 cm, the cube shifts in the fingertip
+        # grasp and, in 2 of 3 replays, is pushed off by the left finger at the hand-over and
+        # falls, though the touch already scored stage 4. Measured on 30 seeds: cube held by
+        # the left gripper at the end of the replay in 11 with the public timing, 30 with this.
+        _wp(210, meet + [0.05, 0, 0], _RIGHT_PICK, 0),
+        _wp(240, meet, _RIGHT_PICK, 0),
         _wp(310, meet, _RIGHT_PICK, 1),  # open: the left gripper holds it now
         _wp(360, meet + [0.1, 0, 0], _RIGHT_PICK, 1),  # away
         _wp(400, meet + [0.1, 0, 0], _RIGHT_PICK, 1),
@@ -230,8 +236,9 @@ def scripted_episode(
     Returns:
         The replay as an Episode (obs[0] is the reset observation, action[t] the command
         sent after obs[t], the final observation dropped: REFERENCE section 2), and a dict
-        with ``success``, ``max_reward`` (replay) and ``mocap_success``,
-        ``mocap_max_reward`` (rollout).
+        with ``success``, ``max_reward``, ``final_reward`` (the stage at the last step: 4
+        for a transfer means the left gripper still holds the cube in the air) of the
+        replay and ``mocap_success``, ``mocap_max_reward`` of the rollout.
     """
     object_pose, joint_traj, mocap_info = mocap_rollout(task, seed, episode_len)
     env = make_env(task, control="joint", cameras=cameras, height=height, width=width,
@@ -253,6 +260,7 @@ def scripted_episode(
     result = {
         "success": bool(info["is_success"]),
         "max_reward": int(info["max_reward"]),
+        "final_reward": int(info["reward"]),
         "mocap_success": bool(mocap_info["is_success"]),
         "mocap_max_reward": int(mocap_info["max_reward"]),
     }

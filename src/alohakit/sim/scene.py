@@ -23,11 +23,11 @@ from alohakit.sim.assets import model_path
 # its target by up to 38 mm and 40 degrees (median 29 degrees), so it came down on the cube
 # with one finger and knocked it away (7/30 successes, REFERENCE section 1). The 0.9..0.95
 # of REFERENCE's trial still left up to 19 degrees on the right wrist: 166/200 transfer and
-# 151/200 insertion successes after the replay. At d = 0.99 the weld dominates the friction
-# rows: under 2 mm and 7 degrees at worst, median 0.5 degrees, and 200/200 seeded episodes
-# of each task succeed after the joint-space replay (benchmarks/bench_scripted_success.py).
-# Only the mocap model gets this; the joint-space model, whose replay is recorded, stays as
-# shipped.
+# 151/200 insertion successes after the replay (public waypoint timing). At d = 0.99 the
+# weld dominates the friction rows: under 2 mm and 7 degrees at worst, median 0.5 degrees,
+# and 200/200 seeded episodes of each task succeed after the joint-space replay
+# (benchmarks/bench_scripted_success.py). Only the mocap model gets this; the joint-space
+# model, whose replay is recorded, stays as shipped.
 MOCAP_WELD_SOLIMP = (0.99, 0.99, 0.001, 0.5, 2.0)
 
 
