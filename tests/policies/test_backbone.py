@@ -8,7 +8,7 @@ from safetensors.torch import save_file
 from torchvision.models import resnet18
 from torchvision.ops import FrozenBatchNorm2d
 
-from alohakit.policies.act_policy import fold_backbone
+from alohakit.policies.act_policy import OneDNNBackbone, fold_backbone
 from alohakit.policies.backbone import Backbone, build_backbone, feature_size
 
 
@@ -59,6 +59,8 @@ def test_inference_fold_equals_the_training_fold(images):
     _randomize_batch_norms(backbone, seed=1)
     with torch.no_grad():
         assert _close(fold_backbone(backbone)(images), backbone(images))
+        features = OneDNNBackbone(fold_backbone(backbone), torch.float32)(images)
+        assert features.layout == torch.strided and _close(features, backbone(images))
 
 
 @pytest.mark.parametrize("suffix", [".pth", ".safetensors"])

@@ -92,8 +92,11 @@ class Backbone(nn.Module):
         Returns:
             (B, 512, feature_size(H), feature_size(W)) feature maps (channels-last layout when enabled).
         """
+        return self.features(self.normalize(images))
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """The ResNet body on normalized images (B, 3, H, W) (dense, or oneDNN for inference)."""
         b = self.body
-        x = self.normalize(images)
         if not self.fold_batch_norm:
             x = b.maxpool(b.relu(b.bn1(b.conv1(x))))
             return b.layer4(b.layer3(b.layer2(b.layer1(x))))
