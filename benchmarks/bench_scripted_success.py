@@ -1,8 +1,10 @@
 """Scripted-demonstration success after the joint-space replay, over seeded episodes.
 
 Physics only (no cameras). Prints per task: replay successes, mocap-rollout successes, the
-distribution of the highest reward stage, and the comparison with the issue's targets
-(>= 99% transfer cube, >= 95% insertion, of 200 seeded episodes on the pinned MuJoCo).
+distribution of the highest reward stage and of the stage at the last step (a transfer
+whose cube fell after the hand-over touch still scores 4 as its highest), and the
+comparison with the issue's targets (>= 99% transfer cube, >= 95% insertion, of 200 seeded
+episodes on the pinned MuJoCo).
 
     python benchmarks/bench_scripted_success.py --episodes 200
 """
@@ -20,6 +22,13 @@ from alohakit.scripted import scripted_episode
 TARGETS = {"transfer_cube": 0.99, "insertion": 0.95}
 
 
+def peg_in_socket(env_state) -> bool:
+    """Insertion: the peg (0.12 m long) ends inside the socket tube and up to its pin
+    (+-0.04 m): centres within 0.105 m along x and 8 mm across (the tube's clearance)."""
+    rel = env_state[:3] - env_state[7:10]
+    return bool(abs(rel[0]) < 0.105 and abs(rel[1]) < 0.008 and abs(rel[2]) < 0.008)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=200, help="seeds 0..N-1 per task")
@@ -33,12 +42,16 @@ def main() -> None:
         start = time.perf_counter()
         replay_ok = mocap_ok = 0
         stages = collections.Counter()
+        final_stages = collections.Counter()
         failed = []
+        inserted = 0
         for seed in range(args.first_seed, args.first_seed + args.episodes):
-            _, result = scripted_episode(task, seed, cameras=())
+            episode, result = scripted_episode(task, seed, cameras=())
+            inserted += task == "insertion" and peg_in_socket(episode.env_state[-1])
             replay_ok += result["success"]
             mocap_ok += result["mocap_success"]
             stages[result["max_reward"]] += 1
+            final_stages[result["final_reward"]] += 1
             if not result["success"]:
                 failed.append((seed, result["max_reward"], result["mocap_max_reward"]))
         rate = replay_ok / args.episodes
@@ -47,9 +60,12 @@ def main() -> None:
             f"{task}: replay success {replay_ok}/{args.episodes} = {rate:.1%} "
             f"({verdict} the target {TARGETS[task]:.0%}); "
             f"mocap rollout {mocap_ok}/{args.episodes}; "
-            f"replay max stage counts {dict(sorted(stages.items()))}; "
+            f"replay max stage counts {dict(sorted(stages.items()))}, "
+            f"stage at the last step {dict(sorted(final_stages.items()))}; "
             f"{time.perf_counter() - start:.0f} s"
         )
+        if task == "insertion":
+            print(f"  peg inside the socket at the last recorded step: {inserted}/{args.episodes}")
         if failed:
             print(f"  failed (seed, replay max stage, mocap max stage): {failed}")
 
