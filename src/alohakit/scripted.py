@@ -203,7 +203,9 @@ def mocap_rollout(
         object_pose: (S,) env_state at t = 0 (drawn from ``seed``).
         joint_traj: (T, 14) joint targets for the replay: the qpos the mocap arms reached
             at the end of each step, with the gripper entries replaced by the normalized
-            gripper commands of that step (REFERENCE section 1).
+            gripper commands of that step (REFERENCE section 1). The public pipeline sends
+            the qpos from the start of the step instead, which makes the replay trail the
+            rollout by one more step.
         info: the mocap env's final info.
     """
     env = make_env(task, control="mocap", cameras=(), episode_len=episode_len)
