@@ -71,9 +71,13 @@ def test_summarize_maps_stages_to_table1_columns(task, expected):
     assert s["latency_ms"]["max"] == pytest.approx(10.0)
 
 
-def test_summarize_rejects_unknown_task_and_empty_input():
-    with pytest.raises(ValueError, match="task must be one of"):
-        ev.summarize("stack_blocks", [_rollout(0, 4, 1.0, [1.0])])
+def test_summarize_gives_no_stages_for_a_real_task_and_rejects_empty_input():
+    judged = _rollout(0, 0, 0.0, [1.0])
+    judged.success = True  # the operator's verdict; the robot reports no reward
+    s = ev.summarize("slot_battery", [judged, _rollout(1, 0, 0.0, [1.0])])
+    assert (s["successes"], s["stages"], s["reward_reached"]) == (1, {}, {})
+    with pytest.raises(ValueError, match="sim task"):
+        ev.EnvSpec("slot_battery")
     with pytest.raises(ValueError, match="at least one"):
         ev.summarize("transfer_cube", [])
 

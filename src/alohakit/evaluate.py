@@ -51,7 +51,7 @@ class EnvSpec:
     """What a worker needs to build the env of a rollout.
 
     Attributes:
-        task: ``transfer_cube`` or ``insertion``.
+        task: ``transfer_cube`` or ``insertion`` in the sim; any name on the robot.
         cameras: cameras the policy reads (may be empty for a state-only policy).
         height, width: image size of every camera.
         episode_len: steps per rollout (REFERENCE section 1: 400 for both tasks).
@@ -68,8 +68,8 @@ class EnvSpec:
     rig: str | None = None
 
     def __post_init__(self) -> None:
-        if self.task not in TABLE1_STAGES:
-            raise ValueError(f"EnvSpec.task must be one of {sorted(TABLE1_STAGES)}, got {self.task!r}")
+        if self.rig is None and self.task not in TABLE1_STAGES:
+            raise ValueError(f"EnvSpec.task must be a sim task, one of {sorted(TABLE1_STAGES)}, got {self.task!r}")
         if self.episode_len < 1:
             raise ValueError(f"EnvSpec.episode_len must be >= 1, got {self.episode_len}")
         if self.height < 1 or self.width < 1:
@@ -207,14 +207,18 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
 def summarize(task: str, rollouts: Sequence[Rollout]) -> dict[str, Any]:
     """The figures of a set of rollouts, as written to the results JSON.
 
+    Args:
+        task: the task; the stage figures exist only for the sim tasks, whose rewards
+            count stages. A real task's rollouts carry the operator's verdict in
+            ``success`` and no stages.
+        rollouts: at least one.
+
     Returns:
         A dict with ``episodes``, ``successes``, ``success_rate``, ``success_ci95``
         (Wilson, [low, high]), ``stages`` (Table 1 column -> fraction of rollouts that
         reached it), ``reward_reached`` (stage 1..4 -> fraction), ``mean_return``,
         ``latency_ms`` (``mean`` and ``p99`` over all steps of all rollouts, and ``max``).
     """
-    if task not in TABLE1_STAGES:
-        raise ValueError(f"task must be one of {sorted(TABLE1_STAGES)}, got {task!r}")
     if not rollouts:
         raise ValueError("summarize needs at least one rollout")
     n = len(rollouts)
@@ -227,8 +231,11 @@ def summarize(task: str, rollouts: Sequence[Rollout]) -> dict[str, Any]:
         "successes": successes,
         "success_rate": successes / n,
         "success_ci95": [low, high],
-        "stages": {name: float(np.mean(max_rewards >= stage)) for name, stage in TABLE1_STAGES[task]},
-        "reward_reached": {str(s): float(np.mean(max_rewards >= s)) for s in range(1, MAX_REWARD + 1)},
+        "stages": {name: float(np.mean(max_rewards >= stage)) for name, stage in TABLE1_STAGES.get(task, ())},
+        "reward_reached": (
+            {str(s): float(np.mean(max_rewards >= s)) for s in range(1, MAX_REWARD + 1)}
+            if task in TABLE1_STAGES else {}
+        ),
         "mean_return": float(np.mean([r.episode_return for r in rollouts])),
         "latency_ms": {
             "mean": float(latencies_ms.mean()) if latencies_ms.size else 0.0,
@@ -411,7 +418,8 @@ def evaluate(
     else:
         tasks = _parallel(policy_factory, spec, cams, seeds, paths, workers)
     for result in tasks:
-        logger.info("rollout seed %d: max reward %d, return %.0f", result.seed, result.max_reward, result.episode_return)
+        logger.info("rollout seed %d: max reward %d, return %.0f",
+                    result.seed, result.max_reward, result.episode_return)
         if progress is not None:
             progress(result)
         results.append(result)

@@ -15,8 +15,8 @@ DEFAULT_VIDEO_SIZE = (240, 320)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", required=True, help="run directory written by `alohakit train --out`")
-    parser.add_argument("--task", choices=sorted(TABLE1_STAGES),
-                        help="sim task (default: the task recorded in the run's training episodes)")
+    parser.add_argument("--task", help=f"sim task, one of {', '.join(sorted(TABLE1_STAGES))}, or with --rig "
+                        "any name (default: the task recorded in the run's training episodes)")
     parser.add_argument("--episodes", type=int, default=50, help="number of rollouts (paper: 50 per seed)")
     parser.add_argument("--seed", type=int, default=DEFAULT_EVAL_SEED,
                         help="seed of the first rollout; rollout i uses seed + i. Must not overlap the "
@@ -44,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16"), help="inference precision")
     parser.add_argument("--rig", metavar="FILE",
                         help="roll out on the real robot of this rig file instead of the sim (serial; "
-                        "the robot paces itself at 50 Hz)")
+                        "the robot paces itself at 50 Hz; the robot has no reward, so you are asked after "
+                        "each rollout whether it succeeded)")
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -113,7 +114,7 @@ def run_eval(
         if data_task is None:
             raise ValueError(f"{run_dir}: the training episodes do not name their task; pass --task")
         task = data_task
-    elif data_task is not None and task != data_task:
+    elif data_task is not None and task != data_task and rig is None:
         raise ValueError(f"--task {task} but {run_dir} was trained on {data_task} episodes; "
                          f"pass --task {data_task} or another run")
     seeds = ev.rollout_seeds(seed, episodes, training_seeds)
@@ -143,27 +144,38 @@ def run_eval(
 def format_summary(results: dict[str, Any]) -> str:
     """The results as a few lines for the terminal."""
     low, high = results["success_ci95"]
-    stages = ", ".join(f"{name} {100 * v:.0f}%" for name, v in results["stages"].items())
+    stages = ", ".join(f"{name} {100 * v:.0f}%" for name, v in results["stages"].items()) or "none (real robot)"
     lat = results["latency_ms"]
     lines = [
         f"{results['task']} ({results['settings']['mode']}, {results['settings']['checkpoint']} checkpoint): "
         f"success {results['successes']}/{results['episodes']} = {100 * results['success_rate']:.0f}% "
         f"(95% CI {100 * low:.0f}-{100 * high:.0f}%)",
         f"stages: {stages}; mean return {results['mean_return']:.1f}",
-        f"policy latency per step: mean {lat['mean']:.2f} ms, p99 {lat['p99']:.2f} ms",
+        f"policy latency per step: mean {lat['mean']:.2f} ms, p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms",
     ]
     lines += [f"video: {v}" for v in results["videos"]]
     lines.append(f"results: {results['results_path']}")
     return "\n".join(lines)
 
 
+def _ask_success(number: int) -> bool:
+    """The operator's verdict on a real rollout (the robot reports no reward)."""
+    while True:
+        answer = input(f"rollout {number}: did it succeed? [y/n] ").strip().lower()
+        if answer in ("y", "yes", "n", "no"):
+            return answer.startswith("y")
+
+
 def run(args: argparse.Namespace) -> int:
-    if args.rig is not None and args.workers != 1:
+    if args.rig is not None:
         args.workers = 1  # one robot: rollouts are serial
     done = []
 
     def progress(r) -> None:
         done.append(r)
+        if args.rig is not None:
+            r.success = _ask_success(len(done))
+            return
         print(f"rollout {len(done)}/{args.episodes} (seed {r.seed}): stage {r.max_reward}/4"
               f"{' success' if r.success else ''}", flush=True)
 
