@@ -94,3 +94,10 @@ def test_feature_size_matches_the_network(pixels):
     with torch.no_grad():
         out = Backbone()(torch.zeros(1, 3, pixels, 32, dtype=torch.uint8))
     assert out.shape[2] == feature_size(pixels)
+
+
+def test_images_are_normalized_with_imagenet_statistics(images):
+    mean = torch.tensor((0.485, 0.456, 0.406)).view(1, 3, 1, 1)
+    std = torch.tensor((0.229, 0.224, 0.225)).view(1, 3, 1, 1)
+    torch.testing.assert_close(Backbone().normalize(images), (images.float() / 255 - mean) / std,
+                               rtol=0, atol=1e-6)

@@ -91,8 +91,8 @@ def inference_model(model: ACT, device: str, precision: str) -> ACT:
         p.requires_grad_(False)
     if model.backbone is not None:
         # the uint8 -> float normalization runs in fp32; the body casts its input
-        model.backbone.mean = model.backbone.mean.float()
-        model.backbone.std = model.backbone.std.float()
+        model.backbone.pixel_scale = model.backbone.pixel_scale.float()
+        model.backbone.pixel_shift = model.backbone.pixel_shift.float()
         model.backbone.channels_last = False  # oneDNN tensors carry their own layout
         if torch.device(device).type == "cpu" and torch.backends.mkldnn.is_available():
             model.backbone = OneDNNBackbone(model.backbone, dtype)

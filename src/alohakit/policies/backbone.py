@@ -72,16 +72,19 @@ class Backbone(nn.Module):
         self.body = body
         self.fold_batch_norm = fold_batch_norm
         self.channels_last = channels_last
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float64).view(1, 3, 1, 1)
+        std = torch.tensor(IMAGENET_STD, dtype=torch.float64).view(1, 3, 1, 1)
+        # (x / 255 - mean) / std as one multiply-add: x * scale + shift
+        self.register_buffer("pixel_scale", (1.0 / (255.0 * std)).float(), persistent=False)
+        self.register_buffer("pixel_shift", (-mean / std).float(), persistent=False)
 
     def normalize(self, images: torch.Tensor) -> torch.Tensor:
         """uint8 (B, 3, H, W) -> float (B, 3, H, W): /255 then ImageNet mean/std."""
-        x = images.float().div_(255.0)
         if self.channels_last:
-            x = x.contiguous(memory_format=torch.channels_last)
+            images = images.contiguous(memory_format=torch.channels_last)  # cheap on uint8
+        x = torch.addcmul(self.pixel_shift, images.float(), self.pixel_scale)
         # to the weights' dtype: a bf16 inference copy takes bf16 input (autocast casts itself)
-        return ((x - self.mean) / self.std).to(self.body.conv1.weight.dtype)
+        return x.to(self.body.conv1.weight.dtype)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """Features of a batch of images.
