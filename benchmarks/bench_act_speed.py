@@ -4,6 +4,8 @@ Cases (each in its own subprocess, so peak memory is per case):
   paper-1cam fp32 / bf16   the paper preset, one 480x640 camera (the targets: train step
                            <= 2.0 s, control step <= 65 ms; LeRobot 0.4.4: 6.1 s, 195 ms)
   paper-4cam fp32 / bf16   the paper preset with 4 cameras (the real rig)
+  paper1dec-1cam fp32/bf16 the paper preset with 1 decoder layer: LeRobot's default model,
+                           the one its 6.1 s / 195 ms figures are for
   cpu fp32 / bf16          the cpu preset (one 120x160 camera)
 
 A training step is forward + loss + backward + fused AdamW step at batch 8 on a prepared
@@ -49,16 +51,24 @@ from alohakit.policies.act import act_loss, build_act
 from alohakit.policies.act_policy import ACTPolicy
 from alohakit.policies.config import ACTConfig, make_config
 
+FOUR_CAMERAS = ("cam_high", "cam_low", "cam_left_wrist", "cam_right_wrist")
+# name -> (preset, overrides, precision); "paper1dec" is LeRobot's default architecture (the
+# paper's Table with 1 decoder layer, REFERENCE section 3), which its published figures use.
 CASES = {
-    "paper-1cam-fp32": ("paper", ("top",), "fp32"),
-    "paper-1cam-bf16": ("paper", ("top",), "bf16"),
-    "paper-4cam-fp32": ("paper", ("cam_high", "cam_low", "cam_left_wrist", "cam_right_wrist"), "fp32"),
-    "paper-4cam-bf16": ("paper", ("cam_high", "cam_low", "cam_left_wrist", "cam_right_wrist"), "bf16"),
-    "cpu-fp32": ("cpu", ("top",), "fp32"),
-    "cpu-bf16": ("cpu", ("top",), "bf16"),
+    "paper-1cam-fp32": ("paper", {}, "fp32"),
+    "paper-1cam-bf16": ("paper", {}, "bf16"),
+    "paper-4cam-fp32": ("paper", {"cameras": FOUR_CAMERAS}, "fp32"),
+    "paper-4cam-bf16": ("paper", {"cameras": FOUR_CAMERAS}, "bf16"),
+    "paper1dec-1cam-fp32": ("paper", {"dec_layers": 1}, "fp32"),
+    "paper1dec-1cam-bf16": ("paper", {"dec_layers": 1}, "bf16"),
+    "cpu-fp32": ("cpu", {}, "fp32"),
+    "cpu-bf16": ("cpu", {}, "bf16"),
 }
-# LeRobot 0.4.4 on this CPU, REFERENCE section 3 (fp32, 2 threads): train step s, policy call ms
-LEROBOT_REFERENCE = {"paper-1cam": (6.1, 195.0)}
+# LeRobot 0.4.4 on this CPU, REFERENCE section 3 (fp32, 2 threads, its default architecture,
+# 1 decoder layer): train step s, policy call ms
+LEROBOT_REFERENCE = {"paper1dec-1cam": (6.1, 195.0)}
+# the LeRobot runs of this script: label -> (cameras, decoder layers)
+LEROBOT_SHAPES = {"paper-1cam": (1, 7), "paper-4cam": (4, 7), "paper1dec-1cam": (1, 1)}
 
 
 def synthetic_batch(cfg: ACTConfig, batch_size: int, seed: int) -> dict[str, torch.Tensor]:
@@ -103,8 +113,9 @@ def timed(fn, iters: int, warmup: int = 1) -> tuple[float, float]:
 
 def run_case(name: str, iters: int, control_iters: int) -> dict:
     """One case in this process: train step, control step, peak RSS."""
-    preset, cameras, precision = CASES[name]
-    cfg = make_config(preset, cameras=cameras)
+    preset, overrides, precision = CASES[name]
+    cfg = make_config(preset, **overrides)
+    cameras = cfg.cameras
     torch.manual_seed(0)
     model = build_act(cfg).train()
     optimizer = torch.optim.AdamW(model.param_groups(cfg.lr, cfg.lr_backbone, cfg.weight_decay), fused=True)
@@ -198,18 +209,18 @@ LEROBOT_SCRIPT = textwrap.dedent('''
     import json, statistics, sys, time, resource
     import torch
     torch.set_num_threads(int(sys.argv[1]))
-    cameras, iters = int(sys.argv[2]), int(sys.argv[3])
+    cameras, dec_layers, iters = int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
     from lerobot.configs.types import FeatureType, PolicyFeature
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.act.modeling_act import ACTPolicy
     names = [f"observation.images.cam{i}" for i in range(cameras)]
     feats = {"observation.state": PolicyFeature(type=FeatureType.STATE, shape=(14,))}
     feats.update({n: PolicyFeature(type=FeatureType.VISUAL, shape=(3, 480, 640)) for n in names})
-    # the paper's Table, as our paper preset (7 decoder layers: LeRobot's default is 1)
+    # the paper's Table, as our paper preset; LeRobot's decoder reads its last layer, as ours
     cfg = ACTConfig(input_features=feats,
                     output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(14,))},
                     chunk_size=100, n_action_steps=1, dim_model=512, n_heads=8, dim_feedforward=3200,
-                    n_encoder_layers=4, n_decoder_layers=7, n_vae_encoder_layers=4, kl_weight=10.0,
+                    n_encoder_layers=4, n_decoder_layers=dec_layers, n_vae_encoder_layers=4, kl_weight=10.0,
                     dropout=0.1, pretrained_backbone_weights=None, temporal_ensemble_coeff=0.01)
     policy = ACTPolicy(cfg)
     policy.train()
@@ -238,8 +249,8 @@ LEROBOT_SCRIPT = textwrap.dedent('''
 ''')
 
 
-def run_lerobot(python: str, threads: int, cameras: int, iters: int) -> dict | None:
-    result = subprocess.run([python, "-c", LEROBOT_SCRIPT, str(threads), str(cameras), str(iters)],
+def run_lerobot(python: str, threads: int, cameras: int, dec_layers: int, iters: int) -> dict | None:
+    result = subprocess.run([python, "-c", LEROBOT_SCRIPT, str(threads), str(cameras), str(dec_layers), str(iters)],
                             capture_output=True, text=True)
     if result.returncode != 0:
         print(f"LeRobot run failed ({python}):\n{result.stderr[-2000:]}")
@@ -287,12 +298,12 @@ def main() -> int:
 
         peers = {}
         if args.lerobot_python:
-            for label, cams in (("paper-1cam", 1), ("paper-4cam", 4)):
-                if any(name.startswith(label) for name in results):
-                    peers[label] = run_lerobot(args.lerobot_python, args.threads, cams, args.iters)
+            for label, (cams, dec_layers) in LEROBOT_SHAPES.items():
+                if any(name.rsplit("-", 1)[0] == label for name in results):
+                    peers[label] = run_lerobot(args.lerobot_python, args.threads, cams, dec_layers, args.iters)
                     if peers[label]:
                         p = peers[label]
-                        print(f"lerobot {label:10} {p['train_s']:12.2f} {'':8} {p['control_ms']:11.1f} "
+                        print(f"lerobot {label:14} {p['train_s']:8.2f} {'':8} {p['control_ms']:11.1f} "
                               f"{'':9} {p['peak_rss_gb']:8.2f}", flush=True)
         print("\nratios (peer / ours; > 1 means we are faster)")
         for name, r in results.items():

@@ -7,9 +7,10 @@ querying every `query_every` steps, or queries every step and temporally ensembl
 
 The policy runs its own inference copy of the model: frozen batch norm folded into the
 convolutions once (training folds on the fly because the weights change), the backbone
-on oneDNN tensors with its weights reordered once, eval mode set once (LeRobot walks every module with eval() on each call,
-REFERENCE section 3), and with precision "bf16" the copy's weights stored in bf16 so no
-call re-casts them. Build a new ACTPolicy after further training.
+on oneDNN tensors with its weights reordered once, eval mode set once (LeRobot walks
+every module with eval() on each call, REFERENCE section 3), and with precision "bf16"
+the copy's weights stored in bf16 so no call re-casts them. Build a new ACTPolicy after
+further training.
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ from alohakit.policies.temporal_ensemble import TemporalEnsembler
 
 with warnings.catch_warnings():
     # torch.utils.mkldnn defines its modules with torch.jit.script_method, deprecated in
-    # recent torch (a FutureWarning at import) but still the only eager way to keep oneDNN-reordered conv weights
+    # recent torch (a FutureWarning at import), but it is still the only eager way to
+    # keep oneDNN-reordered conv weights
     warnings.simplefilter("ignore", FutureWarning)
     from torch.utils.mkldnn import to_mkldnn
 
