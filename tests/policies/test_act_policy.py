@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from alohakit.policies.act import build_act
-from alohakit.policies.act_policy import ACTPolicy
+from alohakit.policies.act_policy import ACTPolicy, PackedLinear, pack_linears
 from alohakit.policies.base import Policy
 from alohakit.policies.temporal_ensemble import TemporalEnsembler
 from tests.policies.conftest import tiny_config
@@ -164,3 +164,15 @@ def test_the_training_model_is_left_untouched(setup):
     assert model.training and model.vae_encoder is not None
     after = model.state_dict()
     assert all(torch.equal(before[k], after[k]) for k in before)
+
+
+def test_packed_linear_layers_give_the_same_numbers():
+    torch.manual_seed(0)
+    linear = torch.nn.Linear(48, 40).to(torch.bfloat16)
+    x = torch.randn(2, 7, 48, dtype=torch.bfloat16)
+    model = torch.nn.Sequential(linear)
+    pack_linears(model)
+    if isinstance(model[0], PackedLinear):  # torch builds without oneDNN keep nn.Linear
+        torch.testing.assert_close(model(x), linear(x), rtol=0, atol=0)
+    else:
+        assert model[0] is linear
