@@ -221,7 +221,8 @@ LEROBOT_SCRIPT = textwrap.dedent('''
                     output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(14,))},
                     chunk_size=100, n_action_steps=1, dim_model=512, n_heads=8, dim_feedforward=3200,
                     n_encoder_layers=4, n_decoder_layers=dec_layers, n_vae_encoder_layers=4, kl_weight=10.0,
-                    dropout=0.1, pretrained_backbone_weights=None, temporal_ensemble_coeff=0.01)
+                    dropout=0.1, pretrained_backbone_weights=None, temporal_ensemble_coeff=0.01,
+                    device="cpu")
     policy = ACTPolicy(cfg)
     policy.train()
     opt = torch.optim.AdamW(policy.parameters(), lr=1e-5, weight_decay=1e-4)
@@ -234,17 +235,19 @@ LEROBOT_SCRIPT = textwrap.dedent('''
         opt.zero_grad(); loss.backward(); opt.step()
     def timed(fn, n, warmup=1):
         for _ in range(warmup): fn()
-        w = []
+        w, c = [], []
         for _ in range(n):
-            t = time.perf_counter(); fn(); w.append(time.perf_counter() - t)
-        return statistics.median(w)
-    train = timed(step, iters)
+            t, p = time.perf_counter(), time.process_time(); fn()
+            w.append(time.perf_counter() - t); c.append(time.process_time() - p)
+        return statistics.median(w), statistics.median(c)
+    train, train_cpu = timed(step, iters)
     policy.eval(); policy.reset()
     obs = {"observation.state": torch.randn(1, 14)}
     obs.update({n: torch.rand(1, 3, 480, 640) for n in names})
     with torch.inference_mode():
-        control = timed(lambda: policy.select_action(obs), max(5, iters * 3), warmup=2)
-    print(json.dumps({"train_s": train, "control_ms": 1e3 * control,
+        control, control_cpu = timed(lambda: policy.select_action(obs), max(5, iters * 3), warmup=2)
+    print(json.dumps({"train_s": train, "train_cpu_s": train_cpu, "control_ms": 1e3 * control,
+                      "control_cpu_ms": 1e3 * control_cpu, "torch": torch.__version__,
                       "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}))
 ''')
 
@@ -303,19 +306,24 @@ def main() -> int:
                     peers[label] = run_lerobot(args.lerobot_python, args.threads, cams, dec_layers, args.iters)
                     if peers[label]:
                         p = peers[label]
-                        print(f"lerobot {label:14} {p['train_s']:8.2f} {'':8} {p['control_ms']:11.1f} "
-                              f"{'':9} {p['peak_rss_gb']:8.2f}", flush=True)
-        print("\nratios (peer / ours; > 1 means we are faster)")
+                        print(f"lerobot {label:14} {p['train_s']:8.2f} {p['train_cpu_s']:8.2f} "
+                              f"{p['control_ms']:11.1f} {p['control_cpu_ms']:9.1f} {p['peak_rss_gb']:8.2f}"
+                              f"  (fp32, its torch {p['torch']})", flush=True)
+        print("\nratios (LeRobot / ours; > 1 means we are faster)")
         for name, r in results.items():
             label = name.rsplit("-", 1)[0]
             peer = peers.get(label)
             source = "LeRobot measured in this run"
-            if peer is None and label in LEROBOT_REFERENCE:
+            if peer is None and label in LEROBOT_REFERENCE and args.threads == 2:
                 peer = dict(zip(("train_s", "control_ms"), LEROBOT_REFERENCE[label]))
                 source = "LeRobot figure of REFERENCE section 3 (not this run)"
             if peer:
-                print(f"  {name:18} train {peer['train_s'] / r['train_s']:5.2f}x   "
-                      f"control {peer['control_ms'] / r['control_ms']:5.2f}x   ({source})")
+                line = (f"  {name:20} wall: train {peer['train_s'] / r['train_s']:5.2f}x  "
+                        f"control {peer['control_ms'] / r['control_ms']:5.2f}x")
+                if "train_cpu_s" in peer:
+                    line += (f"   cpu: train {peer['train_cpu_s'] / r['train_cpu_s']:5.2f}x  "
+                             f"control {peer['control_cpu_ms'] / r['control_cpu_ms']:5.2f}x")
+                print(f"{line}   ({source})")
         if "paper-1cam-bf16" in results or "paper-1cam-fp32" in results:
             print("\ntargets (paper preset, 1 camera): train step <= 2.0 s, control step <= 65 ms")
 

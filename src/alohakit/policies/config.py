@@ -154,8 +154,9 @@ class ACTConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     # Paper Table (REFERENCE section 3); the paper's real rig has 4 cameras, the sim uses top.
     "paper": {},
-    # Trains on a 2-core CPU: the shapes REFERENCE section 3 measured at 0.39-0.41 s per
-    # batch-8 step (LeRobot 0.41 s); our own figure is in benchmarks/bench_act_speed.py.
+    # Trains on a 2-core CPU: a batch-8 step takes 0.58 s in fp32 and 0.32 s in bf16 of
+    # CPU time on one thread of ours (benchmarks/bench_act_speed.py, loaded machine), so
+    # the original's 10,000 steps fit in about an hour; the paper preset takes 4.4 s (bf16).
     "cpu": {
         "image_size": (120, 160),
         "d_model": 256,
