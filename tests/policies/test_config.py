@@ -62,6 +62,8 @@ def test_overrides_apply_and_are_validated():
         ("cameras", ("top", "top"), "cameras has duplicates"),
         ("env_state_dim", -1, "env_state_dim must be an integer >= 0"),
         ("lr", 0.0, "lr must be > 0"),
+        ("use_vae", "yes", "use_vae must be true or false"),
+        ("backbone_weights", 3, "backbone_weights must be a file path or None"),
     ],
 )
 def test_bad_values_are_rejected_with_the_field_named(field, value, message):

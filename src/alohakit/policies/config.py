@@ -127,6 +127,11 @@ class ACTConfig:
                 raise ValueError(f"ACTConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if self.weight_decay < 0:
             raise ValueError(f"ACTConfig.weight_decay must be >= 0, got {self.weight_decay!r}")
+        for name in ("pre_norm", "use_vae"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ACTConfig.{name} must be true or false, got {getattr(self, name)!r}")
+        if self.backbone_weights is not None and not isinstance(self.backbone_weights, str):
+            raise ValueError(f"ACTConfig.backbone_weights must be a file path or None, got {self.backbone_weights!r}")
         if self.backbone_weights is not None and not self.cameras:
             raise ValueError(
                 f"ACTConfig.backbone_weights={self.backbone_weights!r} given but cameras is empty; "
