@@ -17,7 +17,7 @@ def _one_thread():
     torch.set_num_threads(previous)
 
 
-def tiny_config(preset: str = "cpu", **overrides) -> ACTConfig:
+def _tiny_config(preset: str = "cpu", **overrides) -> ACTConfig:
     """A small model of `preset`'s kind: d_model 16, k 5, 64x64 images."""
     base = dict(d_model=16, n_heads=2, dim_feedforward=32, enc_layers=1, dec_layers=2, vae_enc_layers=1,
                 chunk_size=5)
@@ -26,7 +26,8 @@ def tiny_config(preset: str = "cpu", **overrides) -> ACTConfig:
     return make_config(preset, **{**base, **overrides})
 
 
-def make_batch(cfg: ACTConfig, batch_size: int = 2, seed: int = 0, training: bool = True) -> dict[str, torch.Tensor]:
+def _make_batch(cfg: ACTConfig, batch_size: int = 2, seed: int = 0,
+                training: bool = True) -> dict[str, torch.Tensor]:
     """Random inputs of the shapes `cfg` asks for (ARCHITECTURE.md, "Policy")."""
     g = torch.Generator().manual_seed(seed)
     b, k = batch_size, cfg.chunk_size
@@ -42,3 +43,15 @@ def make_batch(cfg: ACTConfig, batch_size: int = 2, seed: int = 0, training: boo
         is_pad[0, k - 2:] = True  # the first sample's chunk runs past its episode end
         batch["is_pad"] = is_pad
     return batch
+
+
+@pytest.fixture(scope="session")
+def tiny_config():
+    """Factory `tiny_config(preset="cpu", **overrides)` of small ACT configs."""
+    return _tiny_config
+
+
+@pytest.fixture(scope="session")
+def make_batch():
+    """Factory `make_batch(cfg, batch_size=2, seed=0, training=True)` of random inputs."""
+    return _make_batch

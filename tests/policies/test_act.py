@@ -6,11 +6,10 @@ import pytest
 import torch
 
 from alohakit.policies.act import act_loss, build_act
-from tests.policies.conftest import make_batch, tiny_config
 
 
 @pytest.mark.parametrize("n_cameras", [0, 1, 2, 4])
-def test_output_shapes_for_any_number_of_cameras(n_cameras):
+def test_output_shapes_for_any_number_of_cameras(n_cameras, tiny_config, make_batch):
     cfg = tiny_config(cameras=tuple(f"cam{i}" for i in range(n_cameras)))
     model = build_act(cfg)
     batch = make_batch(cfg, batch_size=3)
@@ -21,7 +20,7 @@ def test_output_shapes_for_any_number_of_cameras(n_cameras):
     assert set(inference) == {"action"}
 
 
-def test_state_preset_reads_env_state_tokens():
+def test_state_preset_reads_env_state_tokens(tiny_config, make_batch):
     cfg = tiny_config("state")
     model = build_act(cfg).eval()
     batch = make_batch(cfg, training=False)
@@ -31,14 +30,14 @@ def test_state_preset_reads_env_state_tokens():
     assert not torch.allclose(base, model(batch)["action"])  # the env_state token is used
 
 
-def test_inference_is_deterministic_with_z_zero():
+def test_inference_is_deterministic_with_z_zero(tiny_config, make_batch):
     cfg = tiny_config()
     model = build_act(cfg).eval()
     batch = make_batch(cfg, training=False)
     torch.testing.assert_close(model(batch)["action"], model(batch)["action"], rtol=0, atol=0)
 
 
-def test_kl_and_l1_match_a_hand_computation():
+def test_kl_and_l1_match_a_hand_computation(tiny_config, make_batch):
     cfg = tiny_config(kl_weight=10.0)
     batch = make_batch(cfg)
     b, k = 2, cfg.chunk_size
@@ -62,7 +61,7 @@ def test_kl_and_l1_match_a_hand_computation():
     assert all(not v.requires_grad for v in logs.values())
 
 
-def test_padded_targets_do_not_change_the_loss():
+def test_padded_targets_do_not_change_the_loss(tiny_config, make_batch):
     cfg = tiny_config()
     batch = make_batch(cfg)
     out = {"action": torch.randn(2, cfg.chunk_size, 14, requires_grad=True)}
@@ -75,7 +74,7 @@ def test_padded_targets_do_not_change_the_loss():
     assert act_loss(out, changed, cfg)[0] != loss_a  # unpadded targets do count
 
 
-def test_cvae_encoder_ignores_padded_actions():
+def test_cvae_encoder_ignores_padded_actions(tiny_config, make_batch):
     cfg = tiny_config()
     model = build_act(cfg).eval()  # eval: no dropout; mu and logvar are then deterministic
     batch = make_batch(cfg)
@@ -87,7 +86,7 @@ def test_cvae_encoder_ignores_padded_actions():
     torch.testing.assert_close(out_a["logvar"], out_b["logvar"])
 
 
-def test_without_vae_there_is_no_latent_and_no_kl():
+def test_without_vae_there_is_no_latent_and_no_kl(tiny_config, make_batch):
     cfg = tiny_config(use_vae=False)
     model = build_act(cfg)
     batch = make_batch(cfg)
@@ -98,7 +97,7 @@ def test_without_vae_there_is_no_latent_and_no_kl():
 
 
 @pytest.mark.parametrize("output_layer", ["first", "last"])
-def test_decoder_output_layer_controls_which_layers_learn(output_layer):
+def test_decoder_output_layer_controls_which_layers_learn(output_layer, tiny_config, make_batch):
     cfg = tiny_config(dec_layers=3, decoder_output_layer=output_layer)
     model = build_act(cfg)
     loss, _ = act_loss(model(make_batch(cfg)), make_batch(cfg), cfg)
@@ -114,7 +113,7 @@ def test_decoder_output_layer_controls_which_layers_learn(output_layer):
             assert no_grad, f"decoder layer {i} must get no gradient with output_layer='first'"
 
 
-def test_param_groups_put_the_backbone_apart():
+def test_param_groups_put_the_backbone_apart(tiny_config):
     cfg = tiny_config()
     model = build_act(cfg)
     groups = model.param_groups(1e-4, 1e-5, 1e-4)
@@ -126,7 +125,7 @@ def test_param_groups_put_the_backbone_apart():
     assert len(build_act(tiny_config("state")).param_groups(1e-4, 1e-5, 0.0)) == 1
 
 
-def test_wrong_image_shape_is_refused_with_the_expected_shape():
+def test_wrong_image_shape_is_refused_with_the_expected_shape(tiny_config, make_batch):
     cfg = tiny_config(cameras=("top", "angle"))
     batch = make_batch(cfg)
     batch["images"] = batch["images"][:, :1]
@@ -134,7 +133,7 @@ def test_wrong_image_shape_is_refused_with_the_expected_shape():
         build_act(cfg)(batch)
 
 
-def test_state_dict_keys_are_stable():
+def test_state_dict_keys_are_stable(tiny_config):
     model = build_act(tiny_config(dec_layers=1))
     keys = set(model.state_dict())
     # torchvision's names for the backbone (so its weights load), no cached position tables

@@ -11,7 +11,6 @@ from alohakit.policies.act import build_act
 from alohakit.policies.act_policy import ACTPolicy, PackedLinear, pack_linears
 from alohakit.policies.base import Policy
 from alohakit.policies.temporal_ensemble import TemporalEnsembler
-from tests.policies.conftest import tiny_config
 
 K = 5
 
@@ -52,7 +51,7 @@ def _expected_chunk(model, cfg, stats, obs):
 
 
 @pytest.fixture(scope="module")
-def setup():
+def setup(tiny_config):
     torch.manual_seed(0)
     cfg = tiny_config(chunk_size=K, cameras=("top", "angle"))
     return cfg, build_act(cfg), _stats(cfg)
@@ -114,7 +113,7 @@ def test_bf16_stays_close_to_fp32(setup):
     assert np.abs(bf16 - fp32).max() < 0.05 * scale
 
 
-def test_state_policy_uses_env_state():
+def test_state_policy_uses_env_state(tiny_config):
     cfg = tiny_config("state", chunk_size=K)
     model = build_act(cfg)
     stats = _stats(cfg)

@@ -8,7 +8,7 @@ config.json, so a checkpoint is always rebuilt with its own architecture (nanoGP
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from alohakit.robot import ACTION_DIM, STATE_DIM
