@@ -16,6 +16,7 @@ import logging
 import math
 import multiprocessing
 import multiprocessing.util
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -354,6 +355,8 @@ def _set_torch_threads(n: int) -> int | None:
 
 def _init_pool_worker(policy_factory: PolicyFactory, spec: EnvSpec, video_cameras: Sequence[str]) -> None:
     global _worker
+    # Ctrl-C is the main process's to handle: it cancels the queued rollouts (see _parallel).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _worker = _RolloutWorker(policy_factory, spec, video_cameras)
     _set_torch_threads(1)
     # Close the envs when the worker exits, before the interpreter's atexit hooks tear
@@ -442,13 +445,20 @@ def _parallel(policy_factory, spec, cams, seeds, paths, workers):
     # spawn, not fork: a forked child would inherit the parent's torch thread pool and any
     # GL context, neither of which survives a fork.
     ctx = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(
+    pool = concurrent.futures.ProcessPoolExecutor(
         max_workers=workers,
         mp_context=ctx,
         initializer=_init_pool_worker,
         initargs=(policy_factory, spec, cams),
-    ) as pool:
+    )
+    try:
         yield from pool.map(_pool_run, seeds, paths)
+    except BaseException:
+        # Ctrl-C or a failed rollout: drop the queued rollouts instead of running them all;
+        # the ones in flight (one per worker) finish before the process exits.
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
 
 
 def results_dict(task: str, rollouts: Sequence[Rollout], settings: dict[str, Any]) -> dict[str, Any]:
