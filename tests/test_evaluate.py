@@ -11,13 +11,14 @@ import numpy as np
 import pytest
 
 from alohakit import evaluate as ev
+from alohakit import metrics
 from alohakit.robot import start_qpos
 
 
 # --- statistics -----------------------------------------------------------------------
 
 
-def _wilson_brute_force(k: int, n: int, z: float = ev.Z_95) -> tuple[float, float]:
+def _wilson_brute_force(k: int, n: int, z: float = metrics.Z_95) -> tuple[float, float]:
     """Invert the score test on a fine grid: the p with (k/n - p)^2 <= z^2 p (1-p) / n."""
     p = np.linspace(0.0, 1.0, 2_000_001)
     inside = p[(k / n - p) ** 2 <= z * z * p * (1 - p) / n]
@@ -26,7 +27,7 @@ def _wilson_brute_force(k: int, n: int, z: float = ev.Z_95) -> tuple[float, floa
 
 @pytest.mark.parametrize("k,n", [(0, 50), (1, 50), (25, 50), (43, 50), (49, 50), (50, 50), (0, 1), (1, 1), (3, 7)])
 def test_wilson_interval_matches_score_test_inversion(k, n):
-    low, high = ev.wilson_interval(k, n)
+    low, high = metrics.wilson_interval(k, n)
     bf_low, bf_high = _wilson_brute_force(k, n)
     assert low == pytest.approx(bf_low, abs=2e-6)
     assert high == pytest.approx(bf_high, abs=2e-6)
@@ -36,12 +37,12 @@ def test_wilson_interval_matches_score_test_inversion(k, n):
 @pytest.mark.parametrize("k,n", [(-1, 5), (6, 5), (0, 0)])
 def test_wilson_interval_rejects_bad_counts(k, n):
     with pytest.raises(ValueError, match="successes"):
-        ev.wilson_interval(k, n)
+        metrics.wilson_interval(k, n)
 
 
-def _rollout(seed: int, max_reward: int, ret: float, latencies_ms: list[float]) -> ev.Rollout:
+def _rollout(seed: int, max_reward: int, ret: float, latencies_ms: list[float]) -> metrics.Rollout:
     lat = np.array(latencies_ms) / 1e3
-    return ev.Rollout(seed, max_reward, max_reward == 4, ret, len(lat), lat)
+    return metrics.Rollout(seed, max_reward, max_reward == 4, ret, len(lat), lat)
 
 
 @pytest.mark.parametrize(
@@ -59,11 +60,11 @@ def test_summarize_maps_stages_to_table1_columns(task, expected):
         _rollout(3, 3, 30.0, [6.0]),
         _rollout(4, 4, 40.0, [7.0, 8.0, 9.0, 10.0]),
     ]
-    s = ev.summarize(task, rollouts)
+    s = metrics.summarize(task, rollouts)
     assert s["stages"] == pytest.approx(expected)
     assert s["reward_reached"] == pytest.approx({"1": 0.8, "2": 0.6, "3": 0.4, "4": 0.2})
     assert (s["episodes"], s["successes"], s["success_rate"]) == (5, 1, 0.2)
-    assert s["success_ci95"] == pytest.approx(list(ev.wilson_interval(1, 5)))
+    assert s["success_ci95"] == pytest.approx(list(metrics.wilson_interval(1, 5)))
     assert s["mean_return"] == pytest.approx(20.0)
     all_ms = np.arange(1.0, 11.0)
     assert s["latency_ms"]["mean"] == pytest.approx(all_ms.mean())
@@ -74,12 +75,12 @@ def test_summarize_maps_stages_to_table1_columns(task, expected):
 def test_summarize_gives_no_stages_for_a_real_task_and_rejects_empty_input():
     judged = _rollout(0, 0, 0.0, [1.0])
     judged.success = True  # the operator's verdict; the robot reports no reward
-    s = ev.summarize("slot_battery", [judged, _rollout(1, 0, 0.0, [1.0])])
+    s = metrics.summarize("slot_battery", [judged, _rollout(1, 0, 0.0, [1.0])])
     assert (s["successes"], s["stages"], s["reward_reached"]) == (1, {}, {})
     with pytest.raises(ValueError, match="sim task"):
         ev.EnvSpec("slot_battery")
     with pytest.raises(ValueError, match="at least one"):
-        ev.summarize("transfer_cube", [])
+        metrics.summarize("transfer_cube", [])
 
 
 def test_rollout_seeds_are_consecutive_and_disjoint_from_training():
@@ -172,8 +173,8 @@ def test_parallel_rollouts_equal_serial_ones_and_videos_and_json(tmp_path):
     frames = iio.imread(parallel[0].video)
     assert frames.shape == (251, SMALL["height"], SMALL["width"], 3)
 
-    results = ev.results_dict(TASK, parallel, {"workers": 2})
-    ev.write_results(tmp_path / "r.json", results)
+    results = metrics.results_dict(TASK, parallel, {"workers": 2})
+    metrics.write_results(tmp_path / "r.json", results)
     loaded = json.loads((tmp_path / "r.json").read_text())
     assert loaded["videos"] == [parallel[0].video, parallel[1].video]
     assert [r["seed"] for r in loaded["rollouts"]] == seeds

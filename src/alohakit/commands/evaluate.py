@@ -8,7 +8,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from alohakit.evaluate import DEFAULT_EVAL_SEED, TABLE1_STAGES
+from alohakit.evaluate import DEFAULT_EVAL_SEED
+from alohakit.metrics import TABLE1_STAGES
 
 DEFAULT_VIDEO_SIZE = (240, 320)
 
@@ -106,6 +107,7 @@ def run_eval(
         The results dict (with ``results_path`` added).
     """
     from alohakit import evaluate as ev
+    from alohakit import metrics
     from alohakit.train import load_policy, load_run
 
     run = load_run(run_dir)
@@ -135,8 +137,8 @@ def run_eval(
         "episode_len": episode_len, "cameras": list(cams), "image_size": list(size), "workers": workers,
         "device": device, "precision": precision, "rig": rig,
     }
-    results = ev.results_dict(task, rollouts, settings)
-    ev.write_results(out, results)
+    results = metrics.results_dict(task, rollouts, settings)
+    metrics.write_results(out, results)
     results["results_path"] = str(out)
     return results
 

@@ -1,0 +1,149 @@
+"""Success statistics of rollouts: the figures the paper reports and the results JSON.
+
+Success rate with its 95 % Wilson interval, the success of each stage (the paper's
+Table 1 columns), mean return and the policy's latency per step.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: The paper's Table 1 columns as the lowest reward stage that counts for each
+#: (REFERENCE section 1, "Rewards"). Transfer Cube: 1 right gripper touches the cube,
+#: 2 lifted, 4 handed over. Insertion: 2 both objects grasped and lifted, 3 peg touches
+#: socket, 4 peg touches the pin.
+TABLE1_STAGES: dict[str, tuple[tuple[str, int], ...]] = {
+    "transfer_cube": (("Touched", 1), ("Lifted", 2), ("Transfer", 4)),
+    "insertion": (("Grasp", 2), ("Contact", 3), ("Insert", 4)),
+}
+MAX_REWARD = 4
+#: Two-sided 95 % normal quantile.
+Z_95 = 1.959963984540054
+
+
+@dataclass
+class Rollout:
+    """The outcome of one rollout.
+
+    Attributes:
+        seed: the env's reset seed (sets the object pose in the sim).
+        max_reward: highest reward stage reached (0..4).
+        success: ``max_reward == 4`` in the sim; the operator's verdict on the robot.
+        episode_return: sum of the per-step rewards.
+        steps: steps executed.
+        latencies_s: (steps,) wall time of each ``policy.select_action`` call.
+        video: path of the rollout's video, if one was written.
+    """
+
+    seed: int
+    max_reward: int
+    success: bool
+    episode_return: float
+    steps: int
+    latencies_s: np.ndarray
+    video: str | None = None
+
+
+def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion.
+
+    The interval is the set of p for which the score test does not reject:
+    ``(k/n - p)**2 <= z**2 * p * (1 - p) / n``. Unlike the normal approximation it stays
+    inside [0, 1] and is not empty at 0 or n successes, which matter at 50 rollouts.
+
+    Args:
+        successes: k, 0 <= k <= n.
+        n: number of trials, > 0.
+        z: normal quantile (1.96 for 95 %).
+
+    Returns:
+        (low, high).
+    """
+    if n < 1 or not 0 <= successes <= n:
+        raise ValueError(f"wilson_interval needs 0 <= successes <= n and n >= 1, got {successes}/{n}")
+    p = successes / n
+    z2 = z * z
+    denom = 1.0 + z2 / n
+    center = (p + z2 / (2 * n)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    # Clip rounding noise at k = 0 or n, where the exact bound is 0 or 1.
+    return max(0.0, center - half), min(1.0, center + half)
+
+
+def summarize(task: str, rollouts: Sequence[Rollout]) -> dict[str, Any]:
+    """The figures of a set of rollouts, as written to the results JSON.
+
+    Args:
+        task: the task; the stage figures exist only for the sim tasks, whose rewards
+            count stages. A real task's rollouts carry the operator's verdict in
+            ``success`` and no stages.
+        rollouts: at least one.
+
+    Returns:
+        A dict with ``episodes``, ``successes``, ``success_rate``, ``success_ci95``
+        (Wilson, [low, high]), ``stages`` (Table 1 column -> fraction of rollouts that
+        reached it), ``reward_reached`` (stage 1..4 -> fraction), ``mean_return``,
+        ``latency_ms`` (``mean`` and ``p99`` over all steps of all rollouts, and ``max``).
+    """
+    if not rollouts:
+        raise ValueError("summarize needs at least one rollout")
+    n = len(rollouts)
+    max_rewards = np.array([r.max_reward for r in rollouts])
+    successes = int(sum(r.success for r in rollouts))
+    low, high = wilson_interval(successes, n)
+    latencies_ms = np.concatenate([r.latencies_s for r in rollouts]) * 1e3
+    return {
+        "episodes": n,
+        "successes": successes,
+        "success_rate": successes / n,
+        "success_ci95": [low, high],
+        "stages": {name: float(np.mean(max_rewards >= stage)) for name, stage in TABLE1_STAGES.get(task, ())},
+        "reward_reached": (
+            {str(s): float(np.mean(max_rewards >= s)) for s in range(1, MAX_REWARD + 1)}
+            if task in TABLE1_STAGES else {}
+        ),
+        "mean_return": float(np.mean([r.episode_return for r in rollouts])),
+        "latency_ms": {
+            "mean": float(latencies_ms.mean()) if latencies_ms.size else 0.0,
+            "p99": float(np.percentile(latencies_ms, 99)) if latencies_ms.size else 0.0,
+            "max": float(latencies_ms.max()) if latencies_ms.size else 0.0,
+        },
+    }
+
+
+def results_dict(task: str, rollouts: Sequence[Rollout], settings: dict[str, Any]) -> dict[str, Any]:
+    """The results JSON: ``settings`` (what was evaluated and how), the summary figures
+    (:func:`summarize`), the video paths and one entry per rollout."""
+    return {
+        "task": task,
+        "settings": settings,
+        **summarize(task, rollouts),
+        "videos": [r.video for r in rollouts if r.video is not None],
+        "rollouts": [
+            {
+                "seed": r.seed,
+                "success": r.success,
+                "max_reward": r.max_reward,
+                "return": r.episode_return,
+                "steps": r.steps,
+                "latency_ms_mean": float(r.latencies_s.mean() * 1e3) if r.steps else 0.0,
+            }
+            for r in rollouts
+        ],
+    }
+
+
+def write_results(path: str | Path, results: dict[str, Any]) -> None:
+    """Write ``results`` as indented JSON, atomically (temporary file renamed in place)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(results, indent=2) + "\n")
+    tmp.replace(path)
