@@ -1,5 +1,6 @@
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -117,27 +118,29 @@ def test_ctrl_c_then_resume_logs_the_same_losses(tmp_path, write_episodes, monke
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_cli_resume_and_mismatch_errors(tmp_path, write_episodes):
+def test_cli_resume_and_mismatch_errors(tmp_path, write_episodes, capsys):
+    def refused(argv, pattern):
+        # The CLI turns a ValueError into one error line and exit code 2.
+        capsys.readouterr()
+        assert cli_main(argv) == 2
+        assert re.search(pattern, capsys.readouterr().err)
+
     data = tmp_path / "data"
     write_episodes(data, [9, 9, 9], cameras=("top", "angle"))
     run = tmp_path / "run"
     tiny = [f"--set={k}={v}" for k, v in TINY.items()] + ["--set=image_size=32,40", "--set=cameras=top,angle"]
     base = ["train", "--data", str(data), "--out", str(run), "--device", "cpu", "--val-every", "2"]
     assert cli_main(base + ["--steps", "2"] + tiny) == 0
-    with pytest.raises(ValueError, match="already holds a run"):
-        cli_main(base + ["--steps", "3"] + tiny)
+    refused(base + ["--steps", "3"] + tiny, "already holds a run")
     # The run's own config is used on resume; conflicting options are refused.
     assert cli_main(["train", "--out", str(run), "--steps", "3", "--resume", "--device", "cpu"]) == 0
     assert torch.load(run / "train_state.pt", weights_only=True)["step"] == 3
-    with pytest.raises(ValueError, match=r"image_size: run \(32, 40\), now \(64, 64\)"):
-        cli_main(["train", "--out", str(run), "--steps", "4", "--resume", "--set", "image_size=64,64"])
-    with pytest.raises(ValueError, match="cameras: run"):
-        cli_main(["train", "--out", str(run), "--steps", "4", "--resume", "--set", "cameras=top"])
+    refused(["train", "--out", str(run), "--steps", "4", "--resume", "--set", "image_size=64,64"], r"image_size: run \(32, 40\), now \(64, 64\)")
+    refused(["train", "--out", str(run), "--steps", "4", "--resume", "--set", "cameras=top"], "cameras: run")
     # Data without one of the run's cameras: the error names the file.
     other = tmp_path / "other"
     write_episodes(other, [9, 9, 9], cameras=("top",))
-    with pytest.raises(ValueError, match=r"episode_0\.hdf5: has no camera \['angle'\]"):
-        cli_main(["train", "--data", str(other), "--out", str(run), "--steps", "4", "--resume"])
+    refused(["train", "--data", str(other), "--out", str(run), "--steps", "4", "--resume"], r"episode_0\.hdf5: has no camera \['angle'\]")
 
 
 def test_checkpoint_of_another_config_is_refused(tmp_path, write_episodes):
