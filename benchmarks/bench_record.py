@@ -32,6 +32,8 @@ def main() -> None:
 
     config = RecordConfig(task="transfer_cube", episodes=args.episodes, height=args.height, width=args.width,
                           render=args.render, compression=args.compression)
+    if args.out_dir:
+        Path(args.out_dir).mkdir(parents=True, exist_ok=True)
     root = Path(tempfile.mkdtemp(dir=args.out_dir))
     try:
         times, manifests = {}, {}
