@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from alohakit.data.hdf5 import ENV_STATE_KEY, EpisodeFile, EpisodeFormatError
-from alohakit.evaluate import TABLE1_STAGES
+from alohakit.metrics import TABLE1_STAGES
 
 
 @dataclass(frozen=True)
