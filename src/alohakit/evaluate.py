@@ -78,7 +78,8 @@ def build_env(spec: EnvSpec):
     if spec.rig is not None:
         from alohakit.hardware.real_env import make_real_env
 
-        return make_real_env(spec.rig, cameras=spec.cameras, height=spec.height, width=spec.width)
+        return make_real_env(spec.rig, cameras=spec.cameras, height=spec.height, width=spec.width,
+                             episode_len=spec.episode_len)
     from alohakit.sim import make_env
 
     return make_env(
@@ -205,8 +206,9 @@ class _RolloutWorker:
     """
 
     def __init__(self, policy_factory: PolicyFactory, spec: EnvSpec, video_cameras: Sequence[str]):
-        self._spec = spec
         self._video_spec = spec.with_cameras(video_cameras)
+        # A robot is opened once: its one env serves the rollouts with and without video.
+        self._spec = self._video_spec if spec.rig is not None else spec
         self._policy = policy_factory()
         self._envs: dict[EnvSpec, Any] = {}
 
