@@ -13,27 +13,9 @@ from alohakit.sim.env import AlohaSimEnv
 __all__ = ["AlohaSimEnv", "make_env", "ENV_IDS"]
 
 
-def make_env(
-    task: str,
-    control: str = "joint",
-    cameras: tuple[str, ...] = ("top",),
-    height: int = 480,
-    width: int = 640,
-    render: str = "fast",
-    episode_len: int = 400,
-) -> AlohaSimEnv:
-    """The simulated ALOHA env (contract in docs/ARCHITECTURE.md, "Env").
-
-    Args:
-        task: "transfer_cube" or "insertion".
-        control: "joint" (14-d action) or "mocap" (16-d end-effector action).
-        cameras: cameras to render each step, any of top, angle, front_close, left_wrist,
-            right_wrist (also left_pillar, right_pillar); () renders nothing.
-        height, width: image size in pixels.
-        render: "fast" (no shadows, reflections or multisampling) or "stock".
-        episode_len: steps until ``truncated``.
-    """
-    return AlohaSimEnv(task, control, cameras, height, width, render, episode_len)
+#: The env factory of the contract (docs/ARCHITECTURE.md, "Env"): the constructor itself,
+#: so its signature and docstring are the single source.
+make_env = AlohaSimEnv
 
 
 #: gymnasium id -> (task, control).
