@@ -23,7 +23,9 @@ shapes in a subprocess of the same run and the ratios are printed.
 
 The machine may be shared: each figure is the median of a few iterations, wall time and
 process CPU time are both printed; with other jobs running, CPU time at 1 thread is the
-steadier measure.
+steadier measure. "others %" is the share of the machine's CPUs that other processes
+(or the hypervisor) used while a case was timed (/proc/stat): a 2-thread figure taken
+with others above a few % is not a speed of this code (see `timed`).
 
 Usage:
   python benchmarks/bench_act_speed.py                       # all cases, 2 threads
@@ -36,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -97,17 +100,38 @@ def train_step_fn(model, optimizer, cfg: ACTConfig, precision: str):
     return step
 
 
-def timed(fn, iters: int, warmup: int = 1) -> tuple[float, float]:
-    """Median wall and median process-CPU seconds of `fn()` over `iters` calls."""
+def machine_cpu_s() -> float:
+    """CPU seconds the whole machine has spent busy or stolen by the hypervisor (/proc/stat); nan elsewhere."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return float("nan")
+    # user nice system idle iowait irq softirq steal ...: all but idle and iowait
+    busy = sum(fields[:8]) - fields[3] - fields[4]
+    return busy / os.sysconf("SC_CLK_TCK")
+
+
+def timed(fn, iters: int, warmup: int = 1) -> tuple[float, float, float]:
+    """Median wall and median process-CPU seconds of `fn()` over `iters` calls, and the
+    share of the machine's CPUs that other processes (or the hypervisor) took meanwhile.
+
+    That share is what makes a figure trustworthy: with libgomp's spinning barriers, one
+    other busy process on a 2-core machine makes a 2-thread batch-1 control step several
+    times slower (paper-1cam-bf16: 60-66 ms quiet, 150-500 ms next to one busy loop).
+    """
     for _ in range(warmup):
         fn()
     walls, cpus = [], []
+    start_wall, start_own, start_machine = time.perf_counter(), time.process_time(), machine_cpu_s()
     for _ in range(iters):
         w, c = time.perf_counter(), time.process_time()
         fn()
         walls.append(time.perf_counter() - w)
         cpus.append(time.process_time() - c)
-    return statistics.median(walls), statistics.median(cpus)
+    others = machine_cpu_s() - start_machine - (time.process_time() - start_own)
+    share = max(0.0, others) / ((time.perf_counter() - start_wall) * (os.cpu_count() or 1))
+    return statistics.median(walls), statistics.median(cpus), share
 
 
 def run_case(name: str, iters: int, control_iters: int) -> dict:
@@ -120,7 +144,7 @@ def run_case(name: str, iters: int, control_iters: int) -> dict:
     optimizer = torch.optim.AdamW(model.param_groups(cfg.lr, cfg.lr_backbone, cfg.weight_decay), fused=True)
     batch = synthetic_batch(cfg, cfg.batch_size, seed=0)
     step = train_step_fn(model, optimizer, cfg, precision)
-    train_wall, train_cpu = timed(lambda: step(batch), iters)
+    train_wall, train_cpu, train_others = timed(lambda: step(batch), iters)
 
     stats = {key: {"mean": [0.0] * 14, "std": [1.0] * 14} for key in ("qpos", "action")}
     policy = ACTPolicy(model, cfg, stats, temporal_ensemble_m=0.01, precision=precision)
@@ -129,11 +153,12 @@ def run_case(name: str, iters: int, control_iters: int) -> dict:
     obs = {"qpos": rng.normal(size=14),
            "images": {cam: rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for cam in cameras}}
     policy.reset()
-    control_wall, control_cpu = timed(lambda: policy.select_action(obs), control_iters, warmup=2)
+    control_wall, control_cpu, control_others = timed(lambda: policy.select_action(obs), control_iters, warmup=2)
     return {
         "case": name, "threads": torch.get_num_threads(),
         "train_s": train_wall, "train_cpu_s": train_cpu,
         "control_ms": 1e3 * control_wall, "control_cpu_ms": 1e3 * control_cpu,
+        "others_pct": 100 * max(train_others, control_others),
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
     }
 
@@ -286,7 +311,7 @@ def main() -> int:
           f"wall and CPU time\n")
     results = {}
     if not args.curve_only:
-        print(f"{'case':18} {'train step s':>12} {'(cpu s)':>8} {'control ms':>11} {'(cpu ms)':>9} {'peak GB':>8}")
+        print(f"{'case':18} {'train step s':>12} {'(cpu s)':>8} {'control ms':>11} {'(cpu ms)':>9} {'peak GB':>8} {'others %':>8}")
         for name in args.cases:
             cmd = [sys.executable, __file__, "--one-case", name, "--threads", str(args.threads),
                    "--iters", str(args.iters), "--control-iters", str(args.control_iters)]
@@ -296,8 +321,11 @@ def main() -> int:
                 continue
             r = results[name] = json.loads(out.stdout.strip().splitlines()[-1])
             print(f"{name:18} {r['train_s']:12.2f} {r['train_cpu_s']:8.2f} {r['control_ms']:11.1f} "
-                  f"{r['control_cpu_ms']:9.1f} {r['peak_rss_gb']:8.2f}", flush=True)
+                  f"{r['control_cpu_ms']:9.1f} {r['peak_rss_gb']:8.2f} {r['others_pct']:8.0f}", flush=True)
 
+        busy = [name for name, r in results.items() if r["others_pct"] > 5]
+        if busy:
+            print(f"warning: other processes used the CPUs while timing {busy}; rerun those on a quiet machine")
         peers = {}
         if args.lerobot_python:
             for label, (cams, dec_layers) in LEROBOT_SHAPES.items():
