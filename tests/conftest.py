@@ -53,3 +53,14 @@ def write_episodes():
         return paths
 
     return write
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Torch on one thread for the test (the suite must stay fast on 2 shared cores)."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)

@@ -10,10 +10,7 @@ from alohakit.cli import main
 from alohakit.commands.demo import VIDEO_SIZE
 
 
-def test_demo_records_trains_evaluates_and_says_where(tmp_path, capsys):
-    import torch
-
-    torch.set_num_threads(1)
+def test_demo_records_trains_evaluates_and_says_where(tmp_path, capsys, one_torch_thread):
     out = tmp_path / "demo"
     argv = ["demo", "--out", str(out), "--episodes", "2", "--steps", "2", "--eval-episodes", "1", "--workers", "1"]
     assert main(argv) == 0

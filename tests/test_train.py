@@ -27,11 +27,8 @@ TINY = dict(d_model=32, n_heads=2, dim_feedforward=64, enc_layers=1, dec_layers=
 
 
 @pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+def _one_thread(one_torch_thread):
+    """Every test here on one torch thread."""
 
 
 def _image_policy(**kw):

@@ -1,11 +1,10 @@
 """`alohakit eval --rig`: a trained run rolled out on emulated followers through the same
 evaluation code as the sim (issue 3, part 7), videos included, the robot opened once."""
 
+import builtins
 import json
 
-import builtins
 import pytest
-import torch
 
 from alohakit.cli import main as cli_main
 from alohakit.hardware import real_env
@@ -19,8 +18,7 @@ TINY = ["d_model=32", "n_heads=2", "dim_feedforward=64", "enc_layers=1", "dec_la
 pytestmark = pytest.mark.usefixtures("quick_ceremony")
 
 
-def test_eval_on_the_emulated_rig(tmp_path, write_episodes, monkeypatch):
-    torch.set_num_threads(1)
+def test_eval_on_the_emulated_rig(tmp_path, write_episodes, monkeypatch, one_torch_thread):
     write_episodes(tmp_path / "data", [12, 12, 12], cameras=CAMS, image_hw=(48, 64))
     run = tmp_path / "run"
     train_args = ["train", "--data", str(tmp_path / "data"), "--out", str(run), "--preset", "cpu",

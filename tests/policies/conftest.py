@@ -9,12 +9,8 @@ from alohakit.policies.config import ACTConfig, make_config
 
 
 @pytest.fixture(autouse=True)
-def _one_thread():
-    # the machine is shared: keep every test to one thread
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+def _one_thread(one_torch_thread):
+    """Every test here on one torch thread."""
 
 
 def _tiny_config(preset: str = "cpu", **overrides) -> ACTConfig:
