@@ -102,6 +102,9 @@ def main() -> int:
     parser.add_argument("--eval-episodes", type=int, default=50, help="rollouts per evaluation")
     parser.add_argument("--modes", default="chunked,te0.01", help="inference modes: chunked, te<M>, every<N>")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="recording/eval processes")
+    parser.add_argument("--precision", choices=("fp32", "bf16"), default="bf16",
+                        help="training precision (bf16: autocast on AMX, the loss curve checked by "
+                             "bench_act_speed.py; weights stay fp32)")
     parser.add_argument("--out", help="folder (default runs/bench_<preset>); data is reused if present")
     args = parser.parse_args()
 
@@ -133,7 +136,8 @@ def main() -> int:
 
     policy = make_config(args.preset)
     # steps: effectively unbounded; the wall-clock budget stops the run.
-    cfg = TrainConfig(data_dir=str(data_dir), steps=10**9, val_every=500, device="cpu")
+    cfg = TrainConfig(data_dir=str(data_dir), steps=10**9, val_every=500, device="cpu",
+                      precision=args.precision)
     marks_dir.mkdir(parents=True, exist_ok=True)
     trained_s, rows = 0.0, []
     for mark in marks:
@@ -157,7 +161,8 @@ def main() -> int:
                   flush=True)
 
     target, within = setting["target"]
-    print(f"\n{args.preset} preset, {args.episodes} scripted episodes, {args.eval_episodes} rollouts each")
+    print(f"\n{args.preset} preset ({args.precision}), {args.episodes} scripted episodes, "
+          f"{args.eval_episodes} rollouts each")
     print(f"{'minutes':>8} {'steps':>7} {'mode':>8} {'success':>8} {'95% CI':>12}")
     for r in rows:
         low, high = r["success_ci95"]
@@ -168,7 +173,8 @@ def main() -> int:
                f"{reached[0]['mark_min']:g} min)" if reached else
                f"target not met: {100 * target:.0f}% within {within} min")
     print(verdict)
-    (out / "summary.json").write_text(json.dumps({"preset": args.preset, "episodes": args.episodes,
+    (out / "summary.json").write_text(json.dumps({"preset": args.preset, "precision": args.precision,
+                                                  "episodes": args.episodes,
                                                   "rows": rows, "verdict": verdict}, indent=2) + "\n")
     print(f"summary: {out / 'summary.json'}")
     return 0
