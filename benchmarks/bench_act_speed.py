@@ -25,7 +25,9 @@ The machine may be shared: each figure is the median of a few iterations, wall t
 process CPU time are both printed; with other jobs running, CPU time at 1 thread is the
 steadier measure. "others %" is the share of the machine's CPUs that other processes
 (or the hypervisor) used while a case was timed (/proc/stat): a 2-thread figure taken
-with others above a few % is not a speed of this code (see `timed`).
+with others above a few % is not a speed of this code (see `timed`). "faults/step" is the
+minor page faults per training step, a count that load does not change: alohakit.memory
+keeps freed memory in the process (--malloc-defaults leaves glibc's settings, to compare).
 
 Usage:
   python benchmarks/bench_act_speed.py                       # all cases, 2 threads
@@ -49,6 +51,7 @@ import time
 import numpy as np
 import torch
 
+from alohakit.memory import keep_freed_memory, minor_page_faults
 from alohakit.policies.act import act_loss, build_act
 from alohakit.policies.act_policy import ACTPolicy
 from alohakit.policies.config import ACTConfig, make_config
@@ -134,17 +137,23 @@ def timed(fn, iters: int, warmup: int = 1) -> tuple[float, float, float]:
     return statistics.median(walls), statistics.median(cpus), share
 
 
-def run_case(name: str, iters: int, control_iters: int) -> dict:
+def run_case(name: str, iters: int, control_iters: int, malloc_defaults: bool = False) -> dict:
     """One case in this process: train step, control step, peak RSS."""
     preset, overrides, precision = CASES[name]
     cfg = make_config(preset, **overrides)
     cameras = cfg.cameras
+    if not malloc_defaults:
+        keep_freed_memory()  # as the trainer does on the CPU
     torch.manual_seed(0)
     model = build_act(cfg).train()
     optimizer = torch.optim.AdamW(model.param_groups(cfg.lr, cfg.lr_backbone, cfg.weight_decay), fused=True)
     batch = synthetic_batch(cfg, cfg.batch_size, seed=0)
     step = train_step_fn(model, optimizer, cfg, precision)
-    train_wall, train_cpu, train_others = timed(lambda: step(batch), iters)
+    for _ in range(2):  # warm-up: first allocations, oneDNN primitives, the heap settling
+        step(batch)
+    faults = minor_page_faults()
+    train_wall, train_cpu, train_others = timed(lambda: step(batch), iters, warmup=0)
+    train_faults = (minor_page_faults() - faults) / iters
 
     stats = {key: {"mean": [0.0] * 14, "std": [1.0] * 14} for key in ("qpos", "action")}
     policy = ACTPolicy(model, cfg, stats, temporal_ensemble_m=0.01, precision=precision)
@@ -156,7 +165,7 @@ def run_case(name: str, iters: int, control_iters: int) -> dict:
     control_wall, control_cpu, control_others = timed(lambda: policy.select_action(obs), control_iters, warmup=2)
     return {
         "case": name, "threads": torch.get_num_threads(),
-        "train_s": train_wall, "train_cpu_s": train_cpu,
+        "train_s": train_wall, "train_cpu_s": train_cpu, "train_faults": train_faults,
         "control_ms": 1e3 * control_wall, "control_cpu_ms": 1e3 * control_cpu,
         "others_pct": 100 * max(train_others, control_others),
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
@@ -299,29 +308,33 @@ def main() -> int:
     parser.add_argument("--skip-curve", action="store_true", help="skip the fp32/bf16 loss-curve check")
     parser.add_argument("--curve-only", action="store_true", help="run only the loss-curve check")
     parser.add_argument("--lerobot-python", help="python of a venv with lerobot==0.4.4: time LeRobot's ACT too")
+    parser.add_argument("--malloc-defaults", action="store_true",
+                        help="leave glibc's malloc settings alone (alohakit.memory not applied), for comparison")
     parser.add_argument("--one-case", help=argparse.SUPPRESS)  # internal: run one case, print JSON
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
     if args.one_case:
-        print(json.dumps(run_case(args.one_case, args.iters, args.control_iters)))
+        print(json.dumps(run_case(args.one_case, args.iters, args.control_iters, args.malloc_defaults)))
         return 0
 
     print(f"torch {torch.__version__}, {args.threads} threads; the machine may be shared: medians, "
           f"wall and CPU time\n")
     results = {}
     if not args.curve_only:
-        print(f"{'case':18} {'train step s':>12} {'(cpu s)':>8} {'control ms':>11} {'(cpu ms)':>9} {'peak GB':>8} {'others %':>8}")
+        print(f"{'case':18} {'train step s':>12} {'(cpu s)':>8} {'control ms':>11} {'(cpu ms)':>9} {'peak GB':>8} {'others %':>8} {'faults/step':>11}")
         for name in args.cases:
             cmd = [sys.executable, __file__, "--one-case", name, "--threads", str(args.threads),
                    "--iters", str(args.iters), "--control-iters", str(args.control_iters)]
+            cmd += ["--malloc-defaults"] if args.malloc_defaults else []
             out = subprocess.run(cmd, capture_output=True, text=True)
             if out.returncode != 0:
                 print(f"{name:18} failed:\n{out.stderr[-2000:]}")
                 continue
             r = results[name] = json.loads(out.stdout.strip().splitlines()[-1])
             print(f"{name:18} {r['train_s']:12.2f} {r['train_cpu_s']:8.2f} {r['control_ms']:11.1f} "
-                  f"{r['control_cpu_ms']:9.1f} {r['peak_rss_gb']:8.2f} {r['others_pct']:8.0f}", flush=True)
+                  f"{r['control_cpu_ms']:9.1f} {r['peak_rss_gb']:8.2f} {r['others_pct']:8.0f} "
+                  f"{r['train_faults']:11.0f}", flush=True)
 
         busy = [name for name, r in results.items() if r["others_pct"] > 5]
         if busy:

@@ -51,6 +51,7 @@ from alohakit.data.dataset import (
     collate_batch,
     image_bytes,
 )
+from alohakit.memory import keep_freed_memory
 from alohakit.policies.act import act_loss, build_act
 from alohakit.policies.config import ACTConfig
 
@@ -287,6 +288,8 @@ def _train(policy: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dis
 
     run = prepare_run(policy, dataclasses.asdict(cfg), run_dir, resume, write=dist.main)
     policy = run.policy
+    if device.type == "cpu":
+        keep_freed_memory()  # big activations reuse pages instead of faulting in new ones
     train_ds, val_ds, in_memory = _datasets(run, cfg, dist)
 
     torch.manual_seed(cfg.seed)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from alohakit.policies.dropout import Dropout, dropout, keep_mask
+from alohakit.policies.dropout import Dropout, dropout, keep_mask, relu_dropout
 
 
 @pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float32, torch.float64])
@@ -42,3 +42,29 @@ def test_seeded_and_off_in_eval():
     torch.testing.assert_close(a, dropout(x, 0.1, True), rtol=0, atol=0)
     module = Dropout(0.1).eval()
     assert module(x) is x and dropout(x, 0.0, True) is x
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_relu_dropout_is_dropout_of_relu_forward_and_backward(dtype):
+    x = torch.randn(32, 500).to(dtype)
+    grad = torch.randn(32, 500).to(dtype)
+    results = []
+    for fn in (relu_dropout, lambda t, p, training: dropout(torch.relu(t), p, training)):
+        leaf = x.clone().requires_grad_(True)
+        torch.manual_seed(4)  # the same mask for both
+        out = fn(leaf, 0.3, True)
+        out.backward(grad)
+        results.append((out.detach(), leaf.grad))
+    (out, dx), (ref_out, ref_dx) = results
+    assert 0.1 < (out == 0).float().mean().item() < 0.9  # some kept, some dropped or negative
+    torch.testing.assert_close(out, ref_out, rtol=0, atol=0)
+    torch.testing.assert_close(dx, ref_dx, rtol=0, atol=0)
+
+
+def test_relu_dropout_without_training_or_gradient():
+    x = torch.randn(1000)
+    torch.testing.assert_close(relu_dropout(x, 0.5, training=False), torch.relu(x), rtol=0, atol=0)
+    with torch.no_grad():
+        inference = x.clone()
+        out = relu_dropout(inference, 0.5, training=False)
+    torch.testing.assert_close(out, torch.relu(x), rtol=0, atol=0)

@@ -90,11 +90,13 @@ class ACT(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """CVAE encoder: qpos (B, S), action (B, k, A), is_pad (B, k) -> z, mu, logvar (B, Z)."""
         b = qpos.shape[0]
+        action_tokens = self.vae_action_proj(action)  # (B, k, D)
         tokens = torch.cat(
             (
-                self.cls_embed.weight.expand(b, 1, -1),  # (B, 1, D)
+                # the projections' dtype (bf16 under autocast): a fp32 CLS would promote all
+                self.cls_embed.weight.to(action_tokens.dtype).expand(b, 1, -1),  # (B, 1, D)
                 self.vae_qpos_proj(qpos)[:, None],  # (B, 1, D)
-                self.vae_action_proj(action),  # (B, k, D)
+                action_tokens,
             ),
             dim=1,
         )  # (B, k+2, D)
@@ -141,11 +143,10 @@ class ACT(nn.Module):
         tokens = [self.latent_proj(z)[:, None], self.qpos_proj(qpos)[:, None]]  # (B, 1, D) each
         if self.env_state_proj is not None:
             tokens.append(self.env_state_proj(batch["env_state"])[:, None])
-        pos = self.extra_pos.weight[None].expand(b, -1, -1)  # (B, n_extra, D)
+        pos = self.extra_pos.weight[None]  # (1, n_extra, D)
         if self.backbone is not None:
-            image_tokens = self.image_tokens(batch["images"])  # (B, N*h*w, D)
-            tokens.append(image_tokens)
-            pos = torch.cat((pos, self.image_pos.expand(b, -1, -1)), dim=1)  # (B, L, D)
+            tokens.append(self.image_tokens(batch["images"]))  # (B, N*h*w, D)
+            pos = torch.cat((pos, self.image_pos), dim=1)  # (1, L, D), broadcast over the batch
         memory = self.encoder(torch.cat(tokens, dim=1), pos)  # (B, L, D)
         hidden = self.decoder(self.query_pos.weight[None], memory, pos)  # (B, k, D)
         out["action"] = self.action_head(hidden)  # (B, k, A)

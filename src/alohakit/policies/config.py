@@ -169,6 +169,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "enc_layers": 2,
         "dec_layers": 1,
         "vae_enc_layers": 2,
+        # The paper's 1e-5 fine-tunes an ImageNet backbone; here the ResNet starts from
+        # scratch (no weights can be downloaded) and has an hour, not a day: 1e-4 for both
+        # groups, the rate the state preset and the bf16 loss-curve check train at.
+        "lr": 1e-4,
+        "lr_backbone": 1e-4,
     },
     # No images: qpos plus the privileged env_state as tokens, for fast checks of the
     # chunking, CVAE and ensembling machinery. env_state_dim 7 is the transfer-cube box

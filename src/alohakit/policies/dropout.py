@@ -51,6 +51,37 @@ class _DropoutFunction(torch.autograd.Function):
         return (grad * mask).mul_(ctx.scale), None
 
 
+class _ReluDropoutFunction(torch.autograd.Function):
+    """dropout(relu(x)) as one op. The output is the backward's whole mask: it is > 0
+    exactly where x > 0 and the element was kept (scale > 0), so no mask is stored and
+    the backward is one pass instead of ReLU's and dropout's two."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, p: float) -> torch.Tensor:
+        mask, scale = keep_mask(x.shape, p, x.dtype, x.device)
+        out = torch.relu(x).mul_(mask).mul_(scale)
+        ctx.save_for_backward(out)  # the next linear layer keeps it anyway: no extra memory
+        ctx.scale = scale
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        (out,) = ctx.saved_tensors
+        return torch.ops.aten.threshold_backward(grad, out, 0).mul_(ctx.scale), None
+
+
+def relu_dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
+    """`dropout(relu(x), p, training)`, the same numbers for the same random state, cheaper.
+
+    `x` must be a fresh intermediate (a linear layer's output): with gradients off it is
+    overwritten, to save a buffer per call at inference."""
+    if not torch.is_grad_enabled():
+        return dropout(x.relu_(), p, training)  # inference: nothing reads x again
+    if not training or p == 0.0:
+        return torch.relu(x)
+    return _ReluDropoutFunction.apply(x, p)
+
+
 def dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
     """Inverted dropout: zero each element with probability p, scale the rest by 1/(1-p)."""
     if not training or p == 0.0:

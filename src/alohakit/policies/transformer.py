@@ -15,6 +15,7 @@ from torch import nn
 
 from alohakit.policies.dropout import Dropout
 from alohakit.policies.dropout import dropout as apply_dropout
+from alohakit.policies.dropout import relu_dropout
 
 
 class Attention(nn.Module):
@@ -74,16 +75,16 @@ class Attention(nn.Module):
 
 
 class FeedForward(nn.Module):
-    """Linear -> ReLU -> dropout -> Linear."""
+    """Linear -> ReLU -> dropout -> Linear (ReLU and dropout as one op)."""
 
     def __init__(self, d_model: int, dim_feedforward: int, dropout: float) -> None:
         super().__init__()
         self.linear1 = nn.Linear(d_model, dim_feedforward)
         self.linear2 = nn.Linear(dim_feedforward, d_model)
-        self.dropout = Dropout(dropout)
+        self.dropout = dropout
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.linear2(self.dropout(F.relu(self.linear1(x), inplace=True)))  # (linear never reads its output)
+        return self.linear2(relu_dropout(self.linear1(x), self.dropout, self.training))
 
 
 class EncoderLayer(nn.Module):
@@ -154,6 +155,9 @@ class Encoder(nn.Module):
 
     def forward(self, x: torch.Tensor, pos: torch.Tensor, key_pad: torch.Tensor | None = None) -> torch.Tensor:
         """x (B, L, D), pos broadcastable to it, key_pad (B, L) True = padding -> (B, L, D)."""
+        # In x's dtype: under bf16 autocast fp32 positions would promote every query/key
+        # sum to fp32, which each projection then casts back (and the backward again).
+        pos = pos.to(x.dtype)
         for layer in self.layers:
             x = layer(x, pos, key_pad)
         return x if self.norm is None else self.norm(x)
@@ -181,8 +185,9 @@ class Decoder(nn.Module):
     def forward(self, query_pos: torch.Tensor, memory: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
         """query_pos (1, k, D) learned queries, memory (B, L, D), pos (1 or B, L, D) -> (B, k, D)."""
         b = memory.shape[0]
+        query_pos = query_pos.to(memory.dtype)  # the encoder's dtype, as there
         x = torch.zeros(b, *query_pos.shape[1:], dtype=memory.dtype, device=memory.device)  # (B, k, D)
-        memory_key = memory + pos  # same keys for every layer: computed once
+        memory_key = memory + pos.to(memory.dtype)  # same keys for every layer: computed once
         for layer in self.layers[: self.n_run]:
             x = layer(x, query_pos, memory, memory_key)
         return self.norm(x)
