@@ -4,12 +4,14 @@ glibc's malloc hands out big blocks (above a threshold that grows to at most 32 
 fresh `mmap`s and unmaps them on `free`, and it returns the heap's free top to the kernel.
 An ACT training step at 480x640 frees and re-allocates activation buffers of up to 80 MB
 (the ResNet stem's output at batch 8), and the kernel zeroes each page of a new mapping on
-first touch: about 30,000 minor page faults per `paper`-preset step on our 2-core CPU,
-none once freed memory stays in the heap (benchmarks/bench_act_speed.py prints the count).
-Torch's CPU allocator has no cache of its own; it calls malloc.
+first touch: 30,000-140,000 minor page faults per `paper`-preset bf16 step on our 2-core
+CPU (1 or 2 threads), under 2,000 once freed memory stays in the heap, and the step 6-30 %
+faster (benchmarks/bench_act_speed.py, `faults/step`, `--malloc-defaults` to compare).
+Torch's CPU allocator has no cache of its own; it calls malloc. Batch-1 inference frees
+nothing that large and gains nothing, so only the trainer calls this.
 
 The price is that the process keeps its peak memory until it exits (it never shrinks
-back), which is what a trainer or a control loop does anyway.
+back), which is what a trainer does anyway.
 """
 
 from __future__ import annotations
