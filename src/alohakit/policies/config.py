@@ -159,9 +159,9 @@ class ACTConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     # Paper Table (REFERENCE section 3); the paper's real rig has 4 cameras, the sim uses top.
     "paper": {},
-    # Trains on a 2-core CPU: a batch-8 step takes 0.58 s in fp32 and 0.32 s in bf16 of
-    # CPU time on one thread of ours (benchmarks/bench_act_speed.py, loaded machine), so
-    # the original's 10,000 steps fit in about an hour; the paper preset takes 4.4 s (bf16).
+    # Trains on a 2-core CPU: a batch-8 bf16 step takes 0.26-0.30 s on 2 threads
+    # (benchmarks/bench_act_speed.py; the paper preset 1.8-2.4 s), so 15 minutes are 4,226
+    # steps, which reach 74 % on Transfer Cube (benchmarks/bench_learning.py cpu).
     "cpu": {
         "image_size": (120, 160),
         "d_model": 256,
