@@ -13,9 +13,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from alohakit.policies.dropout import Dropout
+from alohakit.policies.dropout import Dropout, relu_dropout
 from alohakit.policies.dropout import dropout as apply_dropout
-from alohakit.policies.dropout import relu_dropout
 
 
 class Attention(nn.Module):
