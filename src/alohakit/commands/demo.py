@@ -53,8 +53,8 @@ def run(args: argparse.Namespace) -> int:
     data_dir, run_dir = out / "data", out / "run"
     start = time.perf_counter()
     timings = {}
-    # Measured 2 min 10 s on the project's quiet 2-core CPU (record 14 s, train 1 min 48 s,
-    # eval 8 s); the per-phase times are printed at the end.
+    # The README gives the time measured on the project's 2-core CPU; the per-phase times
+    # are printed at the end.
     print("alohakit demo: scripted data -> ACT (state preset) -> evaluation; a few minutes on a "
           "2-core CPU", flush=True)
 
