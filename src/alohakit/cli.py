@@ -30,6 +30,23 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: Exit status of every verb; the README's table is this one. The first matching row wins.
+#: Verbs raise, they never print errors or pick a status themselves: bad input is a
+#: ValueError (or a missing/existing file), an unreachable device a ConnectionError or an
+#: OSError of the port, a fault while working (a safe stop, too few successful episodes) a
+#: RuntimeError. Every message says what, where and how to fix it.
+EXIT_OK = 0
+EXIT_FAILED = 1       # the work ran and did not succeed (device fault, safe stop, ...)
+EXIT_BAD_INPUT = 2    # an option, a file or its content is wrong; nothing was started
+EXIT_UNREACHABLE = 3  # a port, motor or camera does not answer
+EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM (128 + SIGINT, the shell's convention)
+ERROR_EXITS: tuple[tuple[tuple[type[BaseException], ...], int], ...] = (
+    ((ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError), EXIT_BAD_INPUT),
+    ((ConnectionError, OSError), EXIT_UNREACHABLE),
+    ((RuntimeError,), EXIT_FAILED),
+)
+
+
 def _load(verb: str):
     module_name, _ = COMMANDS[verb]
     return importlib.import_module(f"alohakit.commands.{module_name}")
@@ -64,17 +81,23 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(_load(args.verb).run(args) or 0)
+        return int(_load(args.verb).run(args) or EXIT_OK)
     except KeyboardInterrupt:
-        print("\ninterrupted", file=sys.stderr)
-        return 130
-    except (ValueError, FileNotFoundError, FileExistsError, ConnectionError) as exc:
-        # Bad input and unreachable devices are the user's to fix: one line naming what and
-        # where (our errors say how to fix), not a traceback. Set ALOHAKIT_DEBUG=1 for it.
-        if os.environ.get("ALOHAKIT_DEBUG"):
+        print(f"\nalohakit {args.verb}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:
+        # One line naming what and where (our errors say how to fix), not a traceback; set
+        # ALOHAKIT_DEBUG=1 for the traceback. Anything else is a bug: its traceback shows.
+        status = next((code for types, code in ERROR_EXITS if isinstance(exc, types)), None)
+        if status is None or os.environ.get("ALOHAKIT_DEBUG"):
             raise
-        print(f"alohakit {args.verb}: error: {exc}", file=sys.stderr)
-        return 2
+        print(error_line(args.verb, exc), file=sys.stderr)
+        return status
+
+
+def error_line(verb: str, exc: BaseException | str) -> str:
+    """The one format of an error on the command line."""
+    return f"alohakit {verb}: error: {exc}"
 
 
 if __name__ == "__main__":

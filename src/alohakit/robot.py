@@ -23,6 +23,14 @@ GRIPPER_INDICES = (6, 13)  # index of each arm's gripper in the 14-d vector
 FPS = 50  # control rate, Hz
 DT = 1.0 / FPS  # 0.02 s
 
+#: Rewards are stages 0..MAX_REWARD, a later stage overriding an earlier one; an episode
+#: succeeds when its highest stage reaches MAX_REWARD (the paper's Table 1 protocol). The real
+#: env reports 0: success on the robot is the operator's verdict.
+MAX_REWARD = 4
+
+#: The real rig's four cameras (the paper, Section 3: two wrist cameras, one top, one front).
+REAL_CAMERAS = ("cam_high", "cam_low", "cam_left_wrist", "cam_right_wrist")
+
 #: Start pose of each arm's 6 joints (rad); fingers at +/-0.02239 m in the sim.
 START_ARM_POSE = (0.0, -0.96, 1.16, 0.0, -0.3, 0.0)
 START_FINGER_POSITION = 0.02239

@@ -1,173 +1,21 @@
-"""Scripted demonstrations for the two sim tasks (the paper's method, REFERENCE section 1).
+"""Scripted demonstrations for the sim tasks (the paper's method, Section 5: a scripted
+policy in the end-effector space, then its joint trajectory replayed).
 
-A waypoint policy reads the object pose at t = 0 and lays out timed end-effector waypoints
-(xyz, orientation, gripper) for each arm; between waypoints the position and gripper are
-interpolated linearly in time and the orientation by spherical linear interpolation (the
-public implementation blends quaternion components linearly, which leaves the unit sphere).
-The rollout runs open loop in the mocap env; its joint trajectory, with the commanded
-gripper values, is then replayed in the joint-control env, and the replay is the episode.
+The task's waypoint plan (``alohakit.sim.waypoints``, named by the task registry) runs open
+loop in the mocap env; its joint trajectory, with the commanded gripper values, is then
+replayed in the joint-control env, and the replay is the episode.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
 
 import numpy as np
 
-from alohakit.data.episode import Episode
+from alohakit.data.episode import Episode, EpisodeBuilder
 from alohakit.robot import FPS, GRIPPER_INDICES
-from alohakit.sim import make_env
-
-# --------------------------------------------------------------------------- quaternions
-# wxyz, unit norm.
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b (apply b, then a)."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
-
-
-def quat_from_axis_angle(axis, degrees: float) -> np.ndarray:
-    axis = np.asarray(axis, dtype=np.float64)
-    half = np.radians(degrees) / 2
-    return np.concatenate([[np.cos(half)], np.sin(half) * axis / np.linalg.norm(axis)])
-
-
-def slerp(q0: np.ndarray, q1: np.ndarray, frac: float) -> np.ndarray:
-    """Spherical linear interpolation from q0 (frac 0) to q1 (frac 1), shortest arc."""
-    q0 = q0 / np.linalg.norm(q0)
-    q1 = q1 / np.linalg.norm(q1)
-    dot = float(np.dot(q0, q1))
-    if dot < 0.0:  # q and -q are the same rotation; take the short way round
-        q1, dot = -q1, -dot
-    if dot > 0.9995:  # nearly parallel: lerp is exact to rounding and avoids 0/0
-        q = q0 + frac * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(dot)
-    return (np.sin((1 - frac) * theta) * q0 + np.sin(frac * theta) * q1) / np.sin(theta)
-
-
-# ----------------------------------------------------------------------------- waypoints
-
-
-@dataclass(frozen=True)
-class Waypoint:
-    """End-effector target of one arm at step ``t``: mocap xyz (3), quat wxyz (4), gripper
-    normalized (0 closed, 1 open)."""
-
-    t: int
-    xyz: tuple[float, float, float]
-    quat: tuple[float, float, float, float]
-    gripper: float
-
-
-def interpolate(waypoints: list[Waypoint], t: float) -> np.ndarray:
-    """(8,) xyz, quat, gripper at time ``t``; held constant outside the waypoints' span."""
-    if t <= waypoints[0].t:
-        w = waypoints[0]
-        return np.array([*w.xyz, *w.quat, w.gripper], dtype=np.float64)
-    for a, b in zip(waypoints, waypoints[1:]):
-        if a.t <= t < b.t:
-            frac = (t - a.t) / (b.t - a.t)
-            xyz = np.add(a.xyz, frac * np.subtract(b.xyz, a.xyz))
-            quat = slerp(np.asarray(a.quat, dtype=np.float64), np.asarray(b.quat, dtype=np.float64),
-                         frac)
-            gripper = a.gripper + frac * (b.gripper - a.gripper)
-            return np.array([*xyz, *quat, gripper])
-    w = waypoints[-1]
-    return np.array([*w.xyz, *w.quat, w.gripper], dtype=np.float64)
-
-
-def _wp(t: int, xyz, quat, gripper: float) -> Waypoint:
-    return Waypoint(t, tuple(float(v) for v in xyz), tuple(float(v) for v in quat), float(gripper))
-
-
-# Orientations in the mocap frame, where identity holds the gripper level and pointing at
-# the other arm (REFERENCE section 1, timings of the public scripted policies).
-_LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
-_RIGHT_PICK = quat_mul(_LEVEL, quat_from_axis_angle([0, 1, 0], -60))  # tilted 60 deg down
-_LEFT_PICK = quat_mul(_LEVEL, quat_from_axis_angle([0, 1, 0], 60))
-_LEFT_MEET = quat_from_axis_angle([1, 0, 0], 90)  # fingers vertical, to take the cube
-
-
-def transfer_cube_waypoints(object_pose: np.ndarray, start: np.ndarray) -> tuple[list, list]:
-    """Left and right waypoints: the right arm picks the cube and meets the left arm at
-    (0, 0.5, 0.25), where the left arm closes on the cube and the right opens.
-
-    Args:
-        object_pose: (7,) cube xyz + quat at t = 0.
-        start: (2, 7) mocap poses at t = 0, left first.
-    """
-    cube = object_pose[:3]
-    meet = np.array([0.0, 0.5, 0.25])
-    left = [
-        _wp(0, start[0, :3], start[0, 3:], 0),
-        _wp(100, meet + [-0.1, 0, -0.02], _LEFT_MEET, 1),  # approach the meeting point
-        _wp(260, meet + [0.02, 0, -0.02], _LEFT_MEET, 1),  # around the cube
-        _wp(310, meet + [0.02, 0, -0.02], _LEFT_MEET, 0),  # close
-        _wp(360, meet + [-0.1, 0, -0.02], _LEVEL, 0),  # pull away with it
-        _wp(400, meet + [-0.1, 0, -0.02], _LEVEL, 0),
-    ]
-    right = [
-        _wp(0, start[1, :3], start[1, 3:], 0),
-        _wp(90, cube + [0, 0, 0.08], _RIGHT_PICK, 1),  # above the cube
-        _wp(130, cube + [0, 0, -0.015], _RIGHT_PICK, 1),  # down around it
-        _wp(170, cube + [0, 0, -0.015], _RIGHT_PICK, 0),  # close
-        # Lift to the meeting point over 70 steps. The public script takes 50 (t = 170..220);
-        # the joint-space replay's position servos (frictionloss up to 60 N m against kp
-        # 800-1600) then trail the mocap arm by up to 2 cm, the cube shifts in the fingertip
-        # grasp and, in 2 of 3 replays, is pushed off by the left finger at the hand-over and
-        # falls, though the touch already scored stage 4. Measured on 30 seeds: cube held by
-        # the left gripper at the end of the replay in 11 with the public timing, 30 with this.
-        _wp(210, meet + [0.05, 0, 0], _RIGHT_PICK, 0),
-        _wp(240, meet, _RIGHT_PICK, 0),
-        _wp(310, meet, _RIGHT_PICK, 1),  # open: the left gripper holds it now
-        _wp(360, meet + [0.1, 0, 0], _RIGHT_PICK, 1),  # away
-        _wp(400, meet + [0.1, 0, 0], _RIGHT_PICK, 1),
-    ]
-    return left, right
-
-
-def insertion_waypoints(object_pose: np.ndarray, start: np.ndarray) -> tuple[list, list]:
-    """Left and right waypoints: the left arm picks the socket, the right the peg; they
-    meet around (0, 0.5, 0.15) and the peg is pushed into the socket.
-
-    Args:
-        object_pose: (14,) peg xyz + quat, socket xyz + quat at t = 0.
-        start: (2, 7) mocap poses at t = 0, left first.
-    """
-    peg, socket = object_pose[:3], object_pose[7:10]
-    meet = np.array([0.0, 0.5, 0.15])
-    lift_right = 0.00715  # the peg sits this much higher in the right gripper
-    left = [
-        _wp(0, start[0, :3], start[0, 3:], 0),
-        _wp(120, socket + [0, 0, 0.08], _LEFT_PICK, 1),  # above the socket
-        _wp(170, socket + [0, 0, -0.03], _LEFT_PICK, 1),  # down around it
-        _wp(220, socket + [0, 0, -0.03], _LEFT_PICK, 0),  # close
-        _wp(285, meet + [-0.1, 0, 0], _LEFT_PICK, 0),  # to the meeting point
-        _wp(340, meet + [-0.05, 0, 0], _LEFT_PICK, 0),  # insert
-        _wp(400, meet + [-0.05, 0, 0], _LEFT_PICK, 0),
-    ]
-    right = [
-        _wp(0, start[1, :3], start[1, 3:], 0),
-        _wp(120, peg + [0, 0, 0.08], _RIGHT_PICK, 1),
-        _wp(170, peg + [0, 0, -0.03], _RIGHT_PICK, 1),
-        _wp(220, peg + [0, 0, -0.03], _RIGHT_PICK, 0),
-        _wp(285, meet + [0.1, 0, lift_right], _RIGHT_PICK, 0),
-        _wp(340, meet + [0.05, 0, lift_right], _RIGHT_PICK, 0),
-        _wp(400, meet + [0.05, 0, lift_right], _RIGHT_PICK, 0),
-    ]
-    return left, right
-
-
-_WAYPOINTS = {"transfer_cube": transfer_cube_waypoints, "insertion": insertion_waypoints}
+from alohakit.sim import SimSpec, make_env, task_info
+from alohakit.sim.waypoints import interpolate
 
 
 class ScriptedPolicy:
@@ -175,17 +23,14 @@ class ScriptedPolicy:
     quat wxyz, gripper; left first.
 
     Args:
-        task: "transfer_cube" or "insertion".
+        task: a name of the task registry.
         object_pose: env_state at t = 0.
         start: (2, 7) mocap poses at t = 0 (``env.mocap_pose()`` after reset).
     """
 
     def __init__(self, task: str, object_pose: np.ndarray, start: np.ndarray) -> None:
-        if task not in _WAYPOINTS:
-            raise ValueError(
-                f"no scripted policy for task {task!r}; valid: {', '.join(_WAYPOINTS)}"
-            )
-        self.left, self.right = _WAYPOINTS[task](np.asarray(object_pose), np.asarray(start))
+        plan = task_info(task).waypoints
+        self.left, self.right = plan(np.asarray(object_pose), np.asarray(start))
 
     def action(self, t: int) -> np.ndarray:
         return np.concatenate([interpolate(self.left, t), interpolate(self.right, t)])
@@ -194,27 +39,25 @@ class ScriptedPolicy:
 # ------------------------------------------------------------------------------ episodes
 
 
-def mocap_rollout(
-    task: str, seed: int, episode_len: int = 400
-) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Runs the scripted policy in the mocap env (physics only).
+def mocap_rollout(spec: SimSpec, seed: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Runs the scripted policy of ``spec.task`` in the mocap env (physics only, no camera).
 
     Returns:
         object_pose: (S,) env_state at t = 0 (drawn from ``seed``).
         joint_traj: (T, 14) joint targets for the replay: the qpos the mocap arms reached
             at the end of each step, with the gripper entries replaced by the normalized
-            gripper commands of that step (REFERENCE section 1). The public pipeline sends
-            the qpos from the start of the step instead, which makes the replay trail the
-            rollout by one more step.
+            gripper commands of that step. The public pipeline (tonyzhaozh/act
+            ``record_sim_episodes.py``) sends the qpos from the start of the step instead,
+            which makes the replay trail the rollout by one more step.
         info: the mocap env's final info.
     """
-    env = make_env(task, control="mocap", cameras=(), episode_len=episode_len)
+    env = make_env(dataclasses.replace(spec, cameras=()), control="mocap")
     try:
         obs, info = env.reset(seed=seed)
         object_pose = obs["env_state"].copy()
-        policy = ScriptedPolicy(task, object_pose, env.mocap_pose())
-        joint_traj = np.empty((episode_len, 14))
-        for t in range(episode_len):
+        policy = ScriptedPolicy(spec.task, object_pose, env.mocap_pose())
+        joint_traj = np.empty((spec.episode_len, 14))
+        for t in range(spec.episode_len):
             action = policy.action(t)
             obs, _, _, _, info = env.step(action)
             joint_traj[t] = obs["qpos"]
@@ -224,38 +67,22 @@ def mocap_rollout(
     return object_pose, joint_traj, info
 
 
-def scripted_episode(
-    task: str,
-    seed: int,
-    cameras: tuple[str, ...] = ("top",),
-    height: int = 480,
-    width: int = 640,
-    render: str = "fast",
-    episode_len: int = 400,
-) -> tuple[Episode, dict]:
+def scripted_episode(spec: SimSpec, seed: int) -> tuple[Episode, dict]:
     """One scripted demonstration: mocap rollout, then its joint-space replay, recorded.
 
     Returns:
-        The replay as an Episode (obs[0] is the reset observation, action[t] the command
-        sent after obs[t], the final observation dropped: REFERENCE section 2), and a dict
+        The replay as an Episode (in ``alohakit.data.episode``'s step alignment), and a dict
         with ``success``, ``max_reward``, ``final_reward`` (the stage at the last step: 4
         for a transfer means the left gripper still holds the cube in the air) of the
         replay and ``mocap_success``, ``mocap_max_reward`` of the rollout.
     """
-    object_pose, joint_traj, mocap_info = mocap_rollout(task, seed, episode_len)
-    env = make_env(task, control="joint", cameras=cameras, height=height, width=width,
-                   render=render, episode_len=episode_len)
-    n = len(joint_traj)
-    qpos, qvel = np.empty((n, 14)), np.empty((n, 14))
-    env_state = np.empty((n, len(object_pose)))
-    images = {cam: np.empty((n, height, width, 3), dtype=np.uint8) for cam in env.cameras}
+    object_pose, joint_traj, mocap_info = mocap_rollout(spec, seed)
+    env = make_env(spec, control="joint")
+    builder = EpisodeBuilder(sim=True)
     try:
         obs, info = env.reset(seed=seed, options={"object_pose": object_pose})
-        for t, action in enumerate(joint_traj):
-            # Row t holds the observation the action of step t was sent after.
-            qpos[t], qvel[t], env_state[t] = obs["qpos"], obs["qvel"], obs["env_state"]
-            for cam, frames in images.items():
-                frames[t] = obs["images"][cam]
+        for action in joint_traj:
+            builder.add(obs["qpos"], obs["qvel"], action, obs["images"], env_state=obs["env_state"])
             obs, _, _, _, info = env.step(action)
     finally:
         env.close()
@@ -266,14 +93,6 @@ def scripted_episode(
         "mocap_success": bool(mocap_info["is_success"]),
         "mocap_max_reward": int(mocap_info["max_reward"]),
     }
-    episode = Episode(
-        qpos=qpos,
-        qvel=qvel,
-        action=joint_traj,
-        images=images,
-        env_state=env_state,
-        sim=True,
-        attrs={"task": task, "seed": int(seed), "max_reward": result["max_reward"],
-               "success": result["success"], "fps": FPS},
-    )
+    episode = builder.build({"task": spec.task, "seed": int(seed), "max_reward": result["max_reward"],
+                             "success": result["success"], "fps": FPS})
     return episode, result

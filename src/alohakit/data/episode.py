@@ -1,5 +1,6 @@
 """The one in-memory episode format that sim recording, real recording and replay produce
-and that training reads (REFERENCE section 2 for the step alignment).
+and that training reads (the layout of the original ACT datasets,
+tonyzhaozh/act ``record_sim_episodes.py``).
 
 obs[0] is the reset observation; action[t] is the command sent after observing obs[t]; the
 final observation is dropped, so every per-step array has the same length T.
@@ -13,10 +14,6 @@ from typing import Any
 import numpy as np
 
 from alohakit.robot import STATE_DIM
-
-#: Camera names of the simulated ALOHA and of the real rig (REFERENCE sections 1 and 4).
-SIM_CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist")
-REAL_CAMERAS = ("cam_high", "cam_low", "cam_left_wrist", "cam_right_wrist")
 
 
 @dataclass
@@ -69,3 +66,46 @@ class Episode:
     @property
     def cameras(self) -> tuple[str, ...]:
         return tuple(self.images)
+
+
+class EpisodeBuilder:
+    """Collects an episode step by step, in the step alignment above: ``add`` the
+    observation an action was sent after, with that action; ``build`` stacks the rows.
+
+    Args:
+        sim: whether the episode comes from the simulation.
+    """
+
+    def __init__(self, sim: bool) -> None:
+        self.sim = sim
+        self._rows: dict[str, list[np.ndarray]] = {"qpos": [], "qvel": [], "action": [], "effort": [], "env_state": []}
+        self._frames: dict[str, list[np.ndarray]] = {}
+
+    def add(self, qpos, qvel, action, images: dict[str, np.ndarray] | None = None, effort=None,
+            env_state=None) -> None:
+        """One step: (14,) qpos, qvel, action; camera -> (H, W, 3) uint8; optional (14,)
+        effort and (S,) env_state (given at every step or at none)."""
+        for key, value in (("qpos", qpos), ("qvel", qvel), ("action", action), ("effort", effort),
+                           ("env_state", env_state)):
+            if value is not None:
+                self._rows[key].append(np.asarray(value))
+        for cam, image in (images or {}).items():
+            self._frames.setdefault(cam, []).append(image)
+
+    def __len__(self) -> int:
+        return len(self._rows["qpos"])
+
+    def build(self, attrs: dict[str, Any]) -> Episode:
+        """The Episode of the steps added so far (its constructor checks the shapes)."""
+        if not len(self):
+            raise ValueError("an episode needs at least one step; none was added")
+
+        def stacked(key: str) -> np.ndarray | None:
+            rows = self._rows[key]
+            return np.stack(rows) if rows else None
+
+        return Episode(
+            qpos=stacked("qpos"), qvel=stacked("qvel"), action=stacked("action"),
+            images={cam: np.stack(f) for cam, f in self._frames.items()},
+            effort=stacked("effort"), env_state=stacked("env_state"), sim=self.sim, attrs=dict(attrs),
+        )

@@ -1,7 +1,8 @@
-"""The simulated ALOHA on the official MuJoCo bindings (REFERENCE section 1).
+"""The simulated ALOHA on the official MuJoCo bindings.
 
-``make_env(task, control=...)`` builds the gymnasium env; the ids below are registered with
-gymnasium on import.
+``make_env(SimSpec(task, ...), control=...)`` builds the gymnasium env; the ids below are
+registered with gymnasium on import (``gym.make(id, cameras=..., height=...)`` takes the
+SimSpec fields as keywords).
 """
 
 from __future__ import annotations
@@ -9,8 +10,10 @@ from __future__ import annotations
 import gymnasium as gym
 
 from alohakit.sim.env import AlohaSimEnv
+from alohakit.sim.spec import SIM_CAMERAS, SimSpec
+from alohakit.sim.suite import SUITE, TASK_NAMES, task_info
 
-__all__ = ["AlohaSimEnv", "make_env", "ENV_IDS"]
+__all__ = ["AlohaSimEnv", "make_env", "ENV_IDS", "SIM_CAMERAS", "SimSpec", "SUITE", "TASK_NAMES", "task_info"]
 
 
 #: The env factory of the contract (docs/ARCHITECTURE.md, "Env"): the constructor itself,
@@ -26,10 +29,17 @@ ENV_IDS = {
     "alohakit/InsertionEE-v0": ("insertion", "mocap"),
 }
 
+
+
+def _make_registered(task: str, control: str, **spec_fields) -> AlohaSimEnv:
+    """gymnasium's entry point: keywords in, one SimSpec to the env."""
+    return AlohaSimEnv(SimSpec(task, **spec_fields), control)
+
+
 for _env_id, (_task, _control) in ENV_IDS.items():
     if _env_id not in gym.registry:
-        # No max_episode_steps: the env truncates itself at episode_len (400 by default).
+        # No max_episode_steps: the env truncates itself at the spec's episode_len.
         # The passive checker rejects the empty images Dict of cameras=() (physics only),
         # which the contract allows.
-        gym.register(_env_id, entry_point=make_env, kwargs={"task": _task, "control": _control},
+        gym.register(_env_id, entry_point=_make_registered, kwargs={"task": _task, "control": _control},
                      disable_env_checker=True)

@@ -1,6 +1,6 @@
 """Locate the ViperX MJCF files that the installed ``gym-aloha`` package ships.
 
-The model is the community-standard one (REFERENCE section 1); we load it from the installed
+The model is the community-standard one (gym-aloha's ``gym_aloha/assets``); we load it from the installed
 package so that our joint-space env is the very model users compare against, and never copy
 the files into this repository.
 """
@@ -9,18 +9,6 @@ from __future__ import annotations
 
 import importlib.util
 from pathlib import Path
-
-TASKS = ("transfer_cube", "insertion")
-CONTROLS = ("joint", "mocap")
-
-# (task, control) -> file in gym_aloha/assets (REFERENCE section 1).
-_MODEL_FILES = {
-    ("transfer_cube", "joint"): "bimanual_viperx_transfer_cube.xml",
-    ("insertion", "joint"): "bimanual_viperx_insertion.xml",
-    ("transfer_cube", "mocap"): "bimanual_viperx_end_effector_transfer_cube.xml",
-    ("insertion", "mocap"): "bimanual_viperx_end_effector_insertion.xml",
-}
-
 
 def assets_dir() -> Path:
     """The ``assets`` folder of the installed gym-aloha package.
@@ -44,14 +32,10 @@ def assets_dir() -> Path:
     return folder
 
 
-def model_path(task: str, control: str) -> Path:
-    """Path of the MJCF file for ``task`` ("transfer_cube" | "insertion") under ``control``
-    ("joint" | "mocap")."""
-    if task not in TASKS:
-        raise ValueError(f"unknown sim task {task!r}; valid tasks: {', '.join(TASKS)}")
-    if control not in CONTROLS:
-        raise ValueError(f"unknown control {control!r}; valid controls: {', '.join(CONTROLS)}")
-    path = assets_dir() / _MODEL_FILES[(task, control)]
+def model_path(file: str) -> Path:
+    """Path of one MJCF file of gym-aloha's assets folder (the task registry names them)."""
+    path = assets_dir() / file
     if not path.is_file():
-        raise RuntimeError(f"gym-aloha's assets folder lacks {path.name} (looked at {path})")
+        raise RuntimeError(f"gym-aloha's assets folder lacks {path.name} (looked at {path}); reinstall "
+                           "it with: pip install --force-reinstall 'gym-aloha>=0.1.5,<0.2'")
     return path

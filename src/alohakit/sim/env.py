@@ -17,14 +17,15 @@ from alohakit.robot import (
     ARMS,
     DT,
     FOLLOWER_GRIPPER_POSITION,
+    MAX_REWARD,
     START_ARM_POSE,
     START_FINGER_POSITION,
     STATE_DIM,
 )
-from alohakit.sim.assets import CONTROLS
 from alohakit.sim.render import CameraRenderer
 from alohakit.sim.scene import load_model
-from alohakit.sim.tasks import MAX_REWARD, TASK_CLASSES
+from alohakit.sim.spec import SimSpec
+from alohakit.sim.suite import CONTROLS, task_info
 
 MOCAP_ACTION_DIM = 16  # per arm xyz (3), quat wxyz (4), gripper normalized (1); left first
 
@@ -83,52 +84,35 @@ class AlohaSimEnv(gym.Env):
     """The simulated bimanual ALOHA on one task (use :func:`alohakit.sim.make_env`).
 
     Args:
-        task: "transfer_cube" or "insertion".
+        spec: the task, cameras, image size, render mode and episode length.
         control: "joint" (14-d absolute joint targets, normalized grippers) or "mocap"
             (16-d end-effector poses and grippers).
-        cameras: names of the cameras to render each step; () renders nothing.
-        height, width: image size.
-        render: "fast" or "stock" (alohakit.sim.render).
-        episode_len: steps after which ``truncated`` becomes True.
     """
 
     metadata = {"render_modes": [], "render_fps": round(1 / DT)}
 
-    def __init__(
-        self,
-        task: str,
-        control: str = "joint",
-        cameras: tuple[str, ...] = ("top",),
-        height: int = 480,
-        width: int = 640,
-        render: str = "fast",
-        episode_len: int = 400,
-    ) -> None:
+    def __init__(self, spec: SimSpec, control: str = "joint") -> None:
         super().__init__()
-        if task not in TASK_CLASSES:
-            raise ValueError(f"unknown sim task {task!r}; valid tasks: {', '.join(TASK_CLASSES)}")
+        if not isinstance(spec, SimSpec):
+            raise ValueError(f"make_env takes a SimSpec, e.g. SimSpec('transfer_cube'), got {spec!r}")
         if control not in CONTROLS:
             raise ValueError(f"unknown control {control!r}; valid controls: {', '.join(CONTROLS)}")
-        if isinstance(cameras, str):
-            raise ValueError(
-                f"cameras must be a sequence of names, e.g. ('top',), got the string {cameras!r}"
-            )
-        if episode_len < 1:
-            raise ValueError(f"episode_len must be >= 1, got {episode_len}")
-        self.task_name = task
+        self.sim_spec = spec  # (gym.Env.spec is gymnasium's registration record)
+        self.task_name = task = spec.task
         self.control = control
-        self.cameras = tuple(cameras)
+        self.cameras = spec.cameras
         self.dt = DT
         self.max_reward = MAX_REWARD
-        self.episode_len = episode_len
+        self.episode_len = spec.episode_len
+        height, width = spec.height, spec.width
         self.model = load_model(task, control)
         self.data = mujoco.MjData(self.model)
         self._n_substeps = round(DT / self.model.opt.timestep)  # 10 with the default 0.002 s
-        self._task = TASK_CLASSES[task](self.model)
+        self._task = task_info(task).task_class(self.model)
         self._robot = _Robot(self.model)
         self._renderer = None
         if self.cameras:
-            self._renderer = CameraRenderer(self.model, self.cameras, height, width, render)
+            self._renderer = CameraRenderer(self.model, self.cameras, height, width, spec.render)
         if control == "mocap":
             self._mocap_ids = [int(self.model.body(f"mocap_{arm}").mocapid[0]) for arm in ARMS]
             self._weld_ids = self._find_welds()

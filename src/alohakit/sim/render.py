@@ -18,7 +18,7 @@ import numpy as np
 
 logger = logging.getLogger(__name__)
 
-RENDER_SETTINGS = ("stock", "fast")
+RENDER_MODES = ("stock", "fast")
 
 # Headless backends tried in order when MUJOCO_GL does not name one: EGL (GPU or Mesa
 # llvmpipe), then OSMesa (pure software; Debian package libosmesa6).
@@ -86,9 +86,9 @@ class CameraRenderer:
         width: int,
         settings: str = "fast",
     ) -> None:
-        if settings not in RENDER_SETTINGS:
+        if settings not in RENDER_MODES:
             raise ValueError(
-                f"unknown render setting {settings!r}; valid: {', '.join(RENDER_SETTINGS)}"
+                f"unknown render setting {settings!r}; valid: {', '.join(RENDER_MODES)}"
             )
         if height < 1 or width < 1:
             raise ValueError(f"image size must be positive, got height={height} width={width}")

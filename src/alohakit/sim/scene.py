@@ -12,6 +12,7 @@ from __future__ import annotations
 import mujoco
 
 from alohakit.sim.assets import model_path
+from alohakit.sim.suite import CONTROLS, task_info
 
 # Weld impedance of the two mocap-to-gripper welds (the one physics fix; REFERENCE section
 # 1). Why: MuJoCo solves all constraints together, and a constraint with impedance d is
@@ -33,7 +34,9 @@ MOCAP_WELD_SOLIMP = (0.99, 0.99, 0.001, 0.5, 2.0)
 
 def load_spec(task: str, control: str) -> mujoco.MjSpec:
     """The MjSpec of ``task`` under ``control`` ("joint" | "mocap"), fixes applied."""
-    spec = mujoco.MjSpec.from_file(str(model_path(task, control)))
+    if control not in CONTROLS:
+        raise ValueError(f"unknown control {control!r}; valid controls: {', '.join(CONTROLS)}")
+    spec = mujoco.MjSpec.from_file(str(model_path(task_info(task).model_files[control])))
     if control == "mocap":
         _fix_mocap_physics(spec)
     return spec

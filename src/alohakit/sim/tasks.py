@@ -17,7 +17,6 @@ CUBE_RANGE = ((0.0, 0.4, 0.05), (0.2, 0.6, 0.05))
 PEG_RANGE = ((0.1, 0.4, 0.05), (0.2, 0.6, 0.05))
 SOCKET_RANGE = ((-0.2, 0.4, 0.05), (-0.1, 0.6, 0.05))
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
-MAX_REWARD = 4
 
 # Finger geoms the reward looks at (REFERENCE section 1 and the public reward code: one
 # finger per gripper is checked).
