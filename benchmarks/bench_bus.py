@@ -20,9 +20,9 @@ import time
 import numpy as np
 from dynamixel_sdk import GroupSyncRead, PacketHandler, PortHandler, robotis_def
 
-from alohakit.hardware.bus import DynamixelBus
-from alohakit.hardware.emulator import MotorChainEmulator
-from alohakit.hardware.protocol import Instruction
+from alohakit.hardware.dynamixel.bus import DynamixelBus
+from alohakit.hardware.emulation.chain import MotorChainEmulator
+from alohakit.hardware.dynamixel.protocol import Instruction
 from alohakit.robot import DT
 
 FOLLOWER = {i: "XM540-W270" for i in range(1, 7)} | {i: "XM430-W350" for i in (7, 8, 9)}

@@ -21,16 +21,15 @@ import time
 
 import numpy as np
 
-from alohakit.hardware import ceremony
 from alohakit.hardware.arm import open_arms
 from alohakit.hardware.cameras import CameraGroup, SyntheticCamera
-from alohakit.hardware.emulated import emulated_rig
+from alohakit.hardware.emulation.rig import emulated_rig
 from alohakit.hardware.loop import DeadlineLoop, LoopStats, LoopSummary
 from alohakit.hardware.rig import load_rig, parse_rig, rig_to_dict
 from alohakit.hardware.safety import GuardedArm
-from alohakit.hardware.teleop import Teleop
-from alohakit.data.episode import REAL_CAMERAS
-from alohakit.robot import DT
+from alohakit.hardware.session import ceremony
+from alohakit.hardware.session.teleop import Teleop
+from alohakit.robot import DT, REAL_CAMERAS
 
 TARGET_RATE_HZ, TARGET_P99_MS = 49.5, 25.0
 

@@ -10,6 +10,7 @@ into the figures the paper reports.
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import logging
 import multiprocessing
 import multiprocessing.util
@@ -24,8 +25,9 @@ from typing import Any
 import numpy as np
 
 from alohakit.data.video import tile
-from alohakit.metrics import MAX_REWARD, TABLE1_STAGES, Rollout
-from alohakit.robot import FPS
+from alohakit.metrics import Rollout
+from alohakit.robot import FPS, MAX_REWARD
+from alohakit.sim.spec import SimSpec
 
 logger = logging.getLogger(__name__)
 
@@ -35,62 +37,56 @@ DEFAULT_EVAL_SEED = 100_000
 
 
 @dataclass(frozen=True)
-class EnvSpec:
-    """What a worker needs to build the env of a rollout.
+class RigSpec:
+    """The real robot's env of a rollout: what `make_real_env` opens.
 
     Attributes:
-        task: ``transfer_cube`` or ``insertion`` in the sim; any name on the robot.
+        rig: path of the rig file.
+        task: any name; the robot reports no reward stages.
         cameras: cameras the policy reads (may be empty for a state-only policy).
-        height, width: image size of every camera.
-        episode_len: steps per rollout (REFERENCE section 1: 400 for both tasks).
-        render: the sim's render mode (``fast`` or ``stock``).
-        rig: path of a rig file for the real robot; None for the sim.
+        height: image height of every camera.
+        width: image width of every camera.
+        episode_len: steps per rollout.
     """
 
-    task: str
+    rig: str
+    task: str = "real"
     cameras: tuple[str, ...] = ()
     height: int = 480
     width: int = 640
     episode_len: int = 400
-    render: str = "fast"
-    rig: str | None = None
 
     def __post_init__(self) -> None:
-        if self.rig is None and self.task not in TABLE1_STAGES:
-            raise ValueError(f"EnvSpec.task must be a sim task, one of {sorted(TABLE1_STAGES)}, got {self.task!r}")
+        object.__setattr__(self, "cameras", tuple(self.cameras))
         if self.episode_len < 1:
-            raise ValueError(f"EnvSpec.episode_len must be >= 1, got {self.episode_len}")
+            raise ValueError(f"episode length must be at least 1 step, got {self.episode_len}")
         if self.height < 1 or self.width < 1:
-            raise ValueError(f"EnvSpec image size must be positive, got {self.height}x{self.width}")
+            raise ValueError(f"image size must be positive, got {self.height}x{self.width}")
 
-    def with_cameras(self, cameras: Sequence[str]) -> EnvSpec:
-        """The same spec with ``cameras`` added (order kept, no duplicates)."""
-        merged = tuple(dict.fromkeys((*self.cameras, *cameras)))
-        return EnvSpec(self.task, merged, self.height, self.width, self.episode_len, self.render, self.rig)
+
+#: The env a rollout runs in: a sim env (``alohakit.sim.SimSpec``) or the real robot.
+EnvSpec = SimSpec | RigSpec
+
+
+def with_cameras(spec: EnvSpec, cameras: Sequence[str]) -> EnvSpec:
+    """The same spec with ``cameras`` added (order kept, no duplicates)."""
+    return dataclasses.replace(spec, cameras=tuple(dict.fromkeys((*spec.cameras, *cameras))))
 
 
 def build_env(spec: EnvSpec):
-    """The sim env of ``spec``, or the real robot's when ``spec.rig`` is set.
+    """The sim env of a `SimSpec`, or the real robot's of a `RigSpec`.
 
     The hardware package is imported only for the real robot, so sim evaluation never
     needs it.
     """
-    if spec.rig is not None:
-        from alohakit.hardware.real_env import make_real_env
+    if isinstance(spec, RigSpec):
+        from alohakit.hardware.session.real_env import make_real_env
 
         return make_real_env(spec.rig, cameras=spec.cameras, height=spec.height, width=spec.width,
-                             episode_len=spec.episode_len)
+                             episode_len=spec.episode_len, task=spec.task)
     from alohakit.sim import make_env
 
-    return make_env(
-        spec.task,
-        control="joint",
-        cameras=spec.cameras,
-        height=spec.height,
-        width=spec.width,
-        render=spec.render,
-        episode_len=spec.episode_len,
-    )
+    return make_env(spec, control="joint")
 
 
 FrameSink = Callable[[dict[str, np.ndarray]], None]
@@ -206,9 +202,9 @@ class _RolloutWorker:
     """
 
     def __init__(self, policy_factory: PolicyFactory, spec: EnvSpec, video_cameras: Sequence[str]):
-        self._video_spec = spec.with_cameras(video_cameras)
+        self._video_spec = with_cameras(spec, video_cameras)
         # A robot is opened once: its one env serves the rollouts with and without video.
-        self._spec = self._video_spec if spec.rig is not None else spec
+        self._spec = self._video_spec if isinstance(spec, RigSpec) else spec
         self._policy = policy_factory()
         self._envs: dict[EnvSpec, Any] = {}
 
@@ -277,25 +273,28 @@ def evaluate(
     videos: int = 0,
     video_cameras: Sequence[str] = ("top",),
     progress: Callable[[Rollout], None] | None = None,
+    judge: Callable[[Rollout], bool] | None = None,
 ) -> list[Rollout]:
     """Roll out a policy once per seed, in ``workers`` processes.
 
     Each worker calls ``policy_factory()`` once and builds its own env; torch runs one
     thread per worker (also in the serial case for the sim), so the rollouts are the
-    same for any number of workers. The real robot (``spec.rig``) runs serially in this
+    same for any number of workers. The real robot (a `RigSpec`) runs serially in this
     process with torch's default threads, as its latency matters.
 
     Args:
         policy_factory: picklable callable returning a fresh ``Policy`` (for example
             ``functools.partial(alohakit.train.load_policy, run_dir)``).
-        spec: the env to build.
+        spec: the env to build: a ``SimSpec`` or a `RigSpec`.
         seeds: one rollout per seed, results in this order.
         workers: processes to use (1 = in this process).
         video_dir: folder for the videos (created if missing).
         videos: write a video of the first ``videos`` rollouts.
         video_cameras: cameras in the videos if the policy reads none; otherwise the
             policy's cameras are shown.
-        progress: called with each finished rollout (in seed order).
+        progress: called with each finished rollout (in seed order), after ``judge``.
+        judge: the verdict on each finished rollout, replacing its ``success`` (the robot
+            reports no reward: the operator judges); None keeps the env's verdict.
 
     Returns:
         One :class:`Rollout` per seed.
@@ -303,7 +302,7 @@ def evaluate(
     seeds = [int(s) for s in seeds]
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    if spec.rig is not None and workers != 1:
+    if isinstance(spec, RigSpec) and workers != 1:
         raise ValueError(f"the real robot ({spec.rig}) runs one rollout at a time; use --workers 1")
     if videos > 0 and video_dir is None:
         raise ValueError("videos > 0 needs a video_dir")
@@ -320,6 +319,8 @@ def evaluate(
     else:
         tasks = _parallel(policy_factory, spec, cams, seeds, paths, workers)
     for result in tasks:
+        if judge is not None:
+            result.success = bool(judge(result))
         logger.info("rollout seed %d: max reward %d, return %.0f",
                     result.seed, result.max_reward, result.episode_return)
         if progress is not None:
@@ -330,7 +331,7 @@ def evaluate(
 
 def _serial(policy_factory, spec, cams, seeds, paths):
     worker = _RolloutWorker(policy_factory, spec, cams)
-    previous = _set_torch_threads(1) if spec.rig is None else None
+    previous = None if isinstance(spec, RigSpec) else _set_torch_threads(1)
     try:
         for seed, path in zip(seeds, paths):
             yield worker.run(seed, path)

@@ -4,9 +4,9 @@ import contextlib
 
 import pytest
 
-from alohakit.hardware import ceremony
+from alohakit.hardware.session import ceremony
 from alohakit.hardware.arm import open_arms
-from alohakit.hardware.emulated import emulated_rig
+from alohakit.hardware.emulation.rig import emulated_rig
 from alohakit.hardware.rig import load_rig
 from alohakit.hardware.safety import GuardedArm
 

@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from alohakit.hardware.arm import (
     MA_PER_CURRENT_UNIT, RAD_PER_TICK, Arm, open_arms, radians_to_ticks, ticks_to_radians,
 )
-from alohakit.hardware.bus import DynamixelBus
-from alohakit.hardware.emulated import emulator_for
+from alohakit.hardware.dynamixel.bus import DynamixelBus
+from alohakit.hardware.emulation.rig import emulator_for
 from alohakit.hardware.rig import load_rig
 
 
@@ -81,7 +81,7 @@ def test_wrong_model_and_missing_motor_are_named():
     spec = load_rig().arms["follower_left"]
     models = dict(spec.motor_models)
     models[7] = "XM430-W350"  # the rig says XM540-W270
-    from alohakit.hardware.emulator import MotorChainEmulator
+    from alohakit.hardware.emulation.chain import MotorChainEmulator
 
     with MotorChainEmulator(models) as emu, DynamixelBus(emu.port) as bus:
         with pytest.raises(ValueError, match="motor 7 is a XM430-W350, the rig file says XM540-W270"):

@@ -8,11 +8,11 @@ import time
 import numpy as np
 import pytest
 
-from alohakit.hardware.bus import DynamixelBus
-from alohakit.hardware.emulator import MotorChainEmulator
-from alohakit.hardware.errors import MotorCommError, MotorError, MotorHardwareError, MotorRefusedError
-from alohakit.hardware.protocol import Instruction, StatusError
-from alohakit.hardware.registers import HardwareError, OperatingMode
+from alohakit.hardware.dynamixel.bus import DynamixelBus
+from alohakit.hardware.emulation.chain import MotorChainEmulator
+from alohakit.hardware.dynamixel.errors import MotorCommError, MotorError, MotorHardwareError, MotorRefusedError
+from alohakit.hardware.dynamixel.protocol import Instruction, StatusError
+from alohakit.hardware.dynamixel.registers import HardwareError, OperatingMode
 
 ARM = {1: "XM540-W270", 2: "XM540-W270", 3: "XM540-W270", 4: "XM540-W270", 5: "XM540-W270",
        6: "XM540-W270", 7: "XM430-W350", 8: "XM430-W350", 9: "XM430-W350"}  # a ViperX follower

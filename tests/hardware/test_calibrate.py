@@ -9,8 +9,8 @@ import pytest
 
 from alohakit.commands import calibrate
 from alohakit.hardware.arm import RAD_PER_TICK, Arm
-from alohakit.hardware.bus import DynamixelBus
-from alohakit.hardware.emulated import emulated_rig
+from alohakit.hardware.dynamixel.bus import DynamixelBus
+from alohakit.hardware.emulation.rig import emulated_rig
 from alohakit.hardware.rig import load_rig, save_rig
 
 ZERO_POSE_TICKS = [2048 + 100 * k for k in range(1, 7)]

@@ -4,7 +4,7 @@ four emulated arms on pseudo-terminals."""
 import numpy as np
 import pytest
 
-from alohakit.hardware import ceremony
+from alohakit.hardware.session import ceremony
 from alohakit.hardware.arm import radians_to_ticks
 from alohakit.robot import START_ARM_POSE
 
@@ -108,7 +108,7 @@ def test_closing_register_writes(guarded_rig):
             grippers = [v for m, _, v in goals if m == 9]
             cal = g.arm.spec.gripper_joint
             assert _ticks(g.arm, [0] * 6 + [cal.open])[6] in grippers  # opened on the way
-        from alohakit.hardware.ceremony import REST_ARM_POSE
+        from alohakit.hardware.session.ceremony import REST_ARM_POSE
 
         for g in [*leaders, *followers]:
             final = [emus[g.name].register(i, "Goal_Position") for i in ARM]

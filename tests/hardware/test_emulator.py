@@ -9,8 +9,8 @@ import time
 import pytest
 import serial
 
-from alohakit.hardware.emulator import MotorChainEmulator
-from alohakit.hardware.protocol import (
+from alohakit.hardware.emulation.chain import MotorChainEmulator
+from alohakit.hardware.dynamixel.protocol import (
     ALERT_BIT,
     BROADCAST_ID,
     Instruction,
@@ -20,7 +20,7 @@ from alohakit.hardware.protocol import (
     encode_instruction,
     sync_read_params,
 )
-from alohakit.hardware.registers import HardwareError, OperatingMode, register
+from alohakit.hardware.dynamixel.registers import HardwareError, OperatingMode, register
 
 
 def _le(value: int, size: int, signed: bool = False) -> bytes:

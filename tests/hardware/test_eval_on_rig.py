@@ -7,8 +7,8 @@ import json
 import pytest
 
 from alohakit.cli import main as cli_main
-from alohakit.hardware import real_env
-from alohakit.hardware.emulated import emulated_rig
+from alohakit.hardware.session import real_env
+from alohakit.hardware.emulation.rig import emulated_rig
 from alohakit.hardware.rig import load_rig, save_rig
 
 CAMS = ("cam_high", "cam_low")

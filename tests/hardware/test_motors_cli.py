@@ -8,7 +8,7 @@ import pytest
 
 from alohakit import cli
 from alohakit.commands.motors import parse_ids
-from alohakit.hardware.emulator import MotorChainEmulator
+from alohakit.hardware.emulation.chain import MotorChainEmulator
 
 
 @pytest.fixture
@@ -34,9 +34,9 @@ def test_scan_lists_ids_models_and_hardware_errors(emu, capsys):
 
 
 def test_scan_with_the_wrong_baud_suggests_the_other(emu, capsys):
-    assert run("scan", "--port", emu.port, "--baud", "57600", "--ids", "1-3") == 1
-    out = capsys.readouterr().out
-    assert "no motor answered" in out and "--baud 1000000" in out
+    assert run("scan", "--port", emu.port, "--baud", "57600", "--ids", "1-3") == 3  # unreachable
+    err = capsys.readouterr().err
+    assert "no motor answered" in err and "--baud 1000000" in err
 
 
 def test_get_and_set_by_register_name(emu, capsys):
@@ -76,10 +76,21 @@ def test_reboot_clears_an_overload(emu, capsys):
 
 
 def test_missing_motor_and_missing_port(emu, capsys):
-    assert run("get", "--port", emu.port, "--id", "5", "ID", "--timeout-ms", "5") == 1
+    assert run("get", "--port", emu.port, "--id", "5", "ID", "--timeout-ms", "5") == 3  # unreachable
     assert "motor ID 5" in capsys.readouterr().err
-    assert run("scan", "--port", "/dev/nonexistent-dxl") == 1
+    assert run("scan", "--port", "/dev/nonexistent-dxl") == 3
     assert "cannot open motor bus port /dev/nonexistent-dxl" in capsys.readouterr().err
+
+
+def test_bad_options_exit_2_naming_the_option_before_the_port_is_opened(capsys):
+    # the port does not exist: these fail on the option, never reaching the bus
+    assert run("scan", "--port", "/dev/nonexistent-dxl", "--baud", "12345") == 2
+    err = capsys.readouterr().err
+    assert err.count("error:") == 1 and err.startswith("alohakit motors: error: --baud 12345")
+    assert run("get", "--port", "/dev/nonexistent-dxl", "--id", "300", "ID") == 2
+    assert "--id must lie in 0..252" in capsys.readouterr().err
+    assert run("scan", "--port", "/dev/nonexistent-dxl", "--timeout-ms", "0") == 2
+    assert "--timeout-ms" in capsys.readouterr().err
 
 
 def test_parse_ids():
@@ -91,7 +102,7 @@ def test_parse_ids():
 
 def test_new_motor_at_factory_baud_is_found_and_moved_to_aloha_settings(capsys):
     with MotorChainEmulator({1: "XM430-W350"}, baudrate=57_600) as emu:
-        assert run("scan", "--port", emu.port, "--ids", "0-3") == 1  # at 1 Mbps: nothing
+        assert run("scan", "--port", emu.port, "--ids", "0-3") == 3  # at 1 Mbps: nothing answers
         assert run("scan", "--port", emu.port, "--ids", "0-3", "--baud", "57600") == 0
         assert run("set", "--port", emu.port, "--baud", "57600", "--id", "1", "Baud_Rate", "3") == 0
         assert run("set", "--port", emu.port, "--id", "1", "ID", "4") == 0  # now at 1 Mbps

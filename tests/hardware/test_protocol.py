@@ -8,7 +8,7 @@ from dynamixel_sdk import PacketHandler
 from hypothesis import given
 from hypothesis import strategies as st
 
-from alohakit.hardware.protocol import (
+from alohakit.hardware.dynamixel.protocol import (
     BROADCAST_ID,
     STATUS,
     Instruction,
@@ -22,7 +22,7 @@ from alohakit.hardware.protocol import (
     sync_read_params,
     unstuff,
 )
-from alohakit.hardware.registers import CONTROL_TABLES, MODEL_NAMES, control_table, register
+from alohakit.hardware.dynamixel.registers import CONTROL_TABLES, MODEL_NAMES, control_table, register
 
 
 def _le(value: int, size: int) -> bytes:

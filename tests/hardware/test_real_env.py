@@ -6,8 +6,8 @@ import pytest
 
 from alohakit.evaluate import rollout
 from alohakit.hardware.arm import radians_to_ticks
-from alohakit.hardware.emulated import emulated_rig
-from alohakit.hardware.real_env import make_real_env
+from alohakit.hardware.emulation.rig import emulated_rig
+from alohakit.hardware.session.real_env import make_real_env
 from alohakit.hardware.rig import load_rig, save_rig
 from alohakit.robot import START_ARM_POSE
 

@@ -8,7 +8,8 @@ import pytest
 from alohakit.data.dataset import ChunkDataset, compute_dataset_stats, list_episodes
 from alohakit.data.hdf5 import EpisodeFile, write_episode
 from alohakit.hardware.cameras import CameraGroup, SyntheticCamera
-from alohakit.hardware.recording import RecordSettings, decide, next_index, record_session
+from alohakit.hardware.session.episodes import RecordSettings, decide, next_index
+from alohakit.hardware.session.recording import record_session
 from alohakit.hardware.safety import SafeStop
 
 

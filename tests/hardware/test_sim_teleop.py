@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from alohakit.data.hdf5 import EpisodeFile
-from alohakit.hardware.recording import RecordSettings
-from alohakit.hardware.sim_teleop import FileView, make_view, sim_teleop_session
-from alohakit.sim import make_env
+from alohakit.hardware.session.episodes import RecordSettings
+from alohakit.hardware.session.sim_teleop import FileView, make_view, sim_teleop_session
+from alohakit.sim import SimSpec, make_env
 
 
 
@@ -16,7 +16,7 @@ pytestmark = pytest.mark.usefixtures("quick_ceremony")
 
 
 def test_sim_teleop_records_an_episode_that_replays_to_the_same_state(tmp_path, guarded_rig):
-    env = make_env("transfer_cube", cameras=("top",), height=48, width=64)
+    env = make_env(SimSpec("transfer_cube", cameras=("top",), height=48, width=64))
     settings = RecordSettings(task="transfer_cube", episodes=1, steps=40, out_dir=tmp_path / "eps")
     view = FileView(tmp_path / "view.jpg", period_s=0.05)
     with guarded_rig() as (rig, emus, leaders, followers):
@@ -29,7 +29,7 @@ def test_sim_teleop_records_an_episode_that_replays_to_the_same_state(tmp_path, 
     # The sim followed the leader: waist position tracks the commanded waist.
     assert np.corrcoef(ep.qpos[10:, 0], ep.action[10:, 0])[0, 1] > 0.5
     # Replay the actions from the same seed: the same states, to the final one.
-    replay = make_env("transfer_cube", cameras=(), height=48, width=64)
+    replay = make_env(SimSpec("transfer_cube", cameras=(), height=48, width=64))
     obs, _ = replay.reset(seed=3)
     states = []
     for a in ep.action:

@@ -8,10 +8,10 @@ import time
 import numpy as np
 import pytest
 
-from alohakit.hardware import ceremony
+from alohakit.hardware.session import ceremony
 from alohakit.hardware.arm import radians_to_ticks
 from alohakit.hardware.safety import SafeStop, stop_safely
-from alohakit.hardware.teleop import Teleop, run_teleop
+from alohakit.hardware.session.teleop import Teleop, run_teleop
 
 
 MASTERS = [1, 2, 4, 6, 7, 8, 9]

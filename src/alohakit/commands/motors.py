@@ -12,12 +12,11 @@ answers a PING with its model and any hardware error.
 from __future__ import annotations
 
 import argparse
-import sys
 
-from alohakit.hardware.bus import DynamixelBus
-from alohakit.hardware.errors import MotorError, describe_hardware_error
-from alohakit.hardware.protocol import MAX_ID
-from alohakit.hardware.registers import MODEL_NAMES, register
+from alohakit.hardware.dynamixel.bus import DynamixelBus
+from alohakit.hardware.dynamixel.errors import describe_hardware_error
+from alohakit.hardware.dynamixel.protocol import MAX_ID
+from alohakit.hardware.dynamixel.registers import BAUD_RATES, MODEL_NAMES, register
 
 
 def parse_ids(text: str) -> list[int]:
@@ -60,26 +59,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        with DynamixelBus(args.port, baudrate=args.baud, timeout_ms=args.timeout_ms) as bus:
-            return _ACTIONS[args.action](bus, args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except (MotorError, ConnectionError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    _check_options(args)
+    with DynamixelBus(args.port, baudrate=args.baud, timeout_ms=args.timeout_ms) as bus:
+        return _ACTIONS[args.action](bus, args)
+
+
+def _check_options(args: argparse.Namespace) -> None:
+    """Bad options raise ValueError naming the option, before the port is opened."""
+    if args.baud not in BAUD_RATES.values():
+        raise ValueError(f"--baud {args.baud} is not a Dynamixel rate; choose from {sorted(BAUD_RATES.values())}")
+    if args.timeout_ms <= 0:
+        raise ValueError(f"--timeout-ms must be > 0, got {args.timeout_ms:g}")
+    motor_id = getattr(args, "id", None)
+    if motor_id is not None and not 0 <= motor_id <= MAX_ID:
+        raise ValueError(f"--id must lie in 0..{MAX_ID}, got {motor_id}")
 
 
 def _scan(bus: DynamixelBus, args) -> int:
     found = bus.scan(args.ids)
     if not found:
         other = 57_600 if args.baud != 57_600 else 1_000_000  # factory rate / ALOHA's rate
-        print(
+        raise ConnectionError(
             f"no motor answered on {args.port} at {args.baud} bps. Check the 12 V supply and the "
             f"cable, then try --baud {other} and all IDs (--ids 0-252)."
         )
-        return 1
     print(f"{len(found)} motor(s) on {args.port} at {args.baud} bps:")
     for motor_id, model in sorted(found.items()):
         line = f"  ID {motor_id:3d}  {MODEL_NAMES.get(model, 'unknown model')} ({model})"
@@ -103,12 +106,10 @@ def _get(bus: DynamixelBus, args) -> int:
 def _set(bus: DynamixelBus, args) -> int:
     reg = register(bus.ping(args.id), args.register)  # ValueError listing names on a typo
     if reg.eeprom and bus.read(args.id, "Torque_Enable"):
-        print(
-            f"error: {reg.name} is in EEPROM, which motor {args.id} only accepts with torque off. "
-            f"Torque off first: alohakit motors set --port {args.port} --id {args.id} Torque_Enable 0",
-            file=sys.stderr,
+        raise RuntimeError(
+            f"{reg.name} is in EEPROM, which motor {args.id} only accepts with torque off. "
+            f"Torque off first: alohakit motors set --port {args.port} --id {args.id} Torque_Enable 0"
         )
-        return 1
     bus.write(args.id, reg.name, args.value)
     print(f"{reg.name} <- {args.value}")
     return 0

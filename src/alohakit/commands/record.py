@@ -16,16 +16,19 @@ loses at most the episode in progress.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
+from alohakit.commands._rig_session import (
+    add_bus_arguments, add_sim_arguments, bus_options, ctrl_c_as_interrupt, keys_if_terminal, run_sim_session,
+    sim_spec,
+)
 from alohakit.data.hdf5 import COMPRESSIONS, DEFAULT_COMPRESSION
 from alohakit.hardware.arm import open_arms
 from alohakit.hardware.cameras import rig_cameras
-from alohakit.hardware.recording import RecordSettings, record_session
 from alohakit.hardware.rig import load_rig
-from alohakit.hardware.safety import GuardedArm, SafeStop
-from alohakit.commands.teleop import add_bus_arguments, add_sim_arguments, bus_options, keys_if_terminal
+from alohakit.hardware.safety import GuardedArm
+from alohakit.hardware.session.episodes import RecordSettings
+from alohakit.hardware.session.recording import record_session
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="task name stored in each episode (default: the --sim task, else required)")
     parser.add_argument("--episodes", type=int, required=True, help="episodes to keep")
     parser.add_argument("--steps", type=int, required=True,
-                        help="steps per episode at 50 Hz (real ALOHA episodes are 400-1000)")
+                        help="steps per episode at robot.FPS, 50 Hz (real ALOHA episodes are 400-1000)")
     parser.add_argument("--out", required=True, help="folder of episode_<i>.hdf5 files")
     parser.add_argument("--min-rate", type=float, default=None,
                         help="offer a redo below this mean loop rate in Hz (default: the rig's, 42)")
@@ -48,47 +51,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    rig = load_rig(args.rig)
     task = args.task or args.sim
     if task is None:
         raise ValueError("alohakit record needs --task NAME (or --sim TASK)")
+    if args.episodes < 1 or args.steps < 1:
+        raise ValueError(f"--episodes and --steps must be >= 1, got {args.episodes} and {args.steps}")
+    if args.min_rate is not None and args.min_rate <= 0:
+        raise ValueError(f"--min-rate must be > 0 Hz, got {args.min_rate:g}")
+    bus_options(args)
+    if args.sim:
+        sim_spec(args)  # a bad task, camera or size fails before anything is opened
+    rig = load_rig(args.rig)
     settings = RecordSettings(
         task=task, episodes=args.episodes, steps=args.steps, out_dir=Path(args.out),
         min_rate_hz=rig.safety.min_rate_hz if args.min_rate is None else args.min_rate,
         compression=args.compression,
     )
     keys = keys_if_terminal()
-    try:
-        result = _record_sim(args, rig, settings, keys) if args.sim else _record_real(args, rig, settings, keys)
-    except SafeStop as e:
-        print(f"\n{e}", file=sys.stderr)
-        print(f"episodes written before the stop are complete in {settings.out_dir}")
-        return 130 if e.interrupted else 1
+    with ctrl_c_as_interrupt(f"episodes written before the stop are complete in {settings.out_dir}"):
+        if args.sim:
+            result = run_sim_session(args, rig, settings, keys, record=True, first_seed=args.seed)
+        else:
+            result = _record_real(args, rig, settings, keys)
     print(f"kept {len(result.paths)} episodes in {settings.out_dir} ({result.redone} redone)")
     return 0
 
 
 def _record_real(args, rig, settings, keys):
-    height, width = args.height, args.width
     cameras = rig_cameras(rig.cameras, tuple(args.cameras) if args.cameras else None,
-                          rig.safety.camera_stale_ms / 1e3, height, width)
+                          rig.safety.camera_stale_ms / 1e3, args.height, args.width)
     specs = [*rig.pair("leader"), *rig.pair("follower")]
     with open_arms(specs, **bus_options(args)) as arms, cameras:
         guards = [GuardedArm(a, rig.safety) for a in arms]
         return record_session(guards[:2], guards[2:], cameras, settings,
                               rig.safety.gripper_current_limit, keys, say=print)
-
-
-def _record_sim(args, rig, settings, keys):
-    from alohakit.hardware.sim_teleop import make_view, sim_teleop_session
-    from alohakit.sim import make_env
-
-    env = make_env(args.sim, cameras=(args.camera,), height=args.height, width=args.width,
-                   episode_len=args.steps)
-    with open_arms(list(rig.pair("leader")), **bus_options(args)) as arms:
-        leaders = [GuardedArm(a, rig.safety) for a in arms]
-        view = make_view(args.view, env, args.view_file)
-        try:
-            return sim_teleop_session(leaders, env, settings, args.seed, view, keys, say=print)
-        finally:
-            view.close()

@@ -1,4 +1,4 @@
-"""``alohakit teleop``: leader-to-follower teleoperation at 50 Hz.
+"""``alohakit teleop``: leader-to-follower teleoperation at robot.FPS (50 Hz).
 
     alohakit teleop [--rig FILE] [--seconds S]
     alohakit teleop --rig FILE --sim transfer_cube [--view file]
@@ -18,41 +18,19 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
-from alohakit.hardware import ceremony
+from alohakit.commands._rig_session import (
+    add_bus_arguments, add_sim_arguments, bus_options, keys_if_terminal, run_sim_session, sim_spec,
+)
 from alohakit.hardware.arm import open_arms
 from alohakit.hardware.loop import LoopSummary
-from alohakit.hardware.recording import RecordSettings, StdinKeys
 from alohakit.hardware.rig import load_rig
 from alohakit.hardware.safety import GuardedArm, SafeStop, stop_safely
-from alohakit.hardware.teleop import Teleop, run_teleop
-
-
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """The motor-bus options shared with ``alohakit record``."""
-    parser.add_argument("--timeout-ms", type=float, default=10.0,
-                        help="motor reply timeout beyond the wire time, per attempt (default 10)")
-    parser.add_argument("--retries", type=int, default=2,
-                        help="retries of a failed motor transaction before the safe stop (default 2)")
-
-
-def bus_options(args: argparse.Namespace) -> dict:
-    return {"timeout_ms": args.timeout_ms, "retries": args.retries}
-
-
-def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
-    """The sim-follower options shared with ``alohakit record --sim``."""
-    parser.add_argument("--sim", default=None, metavar="TASK",
-                        help="drive the simulated followers of this task (transfer_cube, insertion) "
-                             "instead of real ones")
-    parser.add_argument("--view", choices=("window", "file", "none"), default="file",
-                        help="live view of the sim camera (default file: works headless)")
-    parser.add_argument("--view-file", default="sim_view.jpg",
-                        help="the JPEG that --view file refreshes (default %(default)s)")
-    parser.add_argument("--camera", default="top", help="sim camera to show and record (default top)")
-    parser.add_argument("--height", type=int, default=480,
-                        help="image height: the sim camera, or the real frames of record (default 480)")
-    parser.add_argument("--width", type=int, default=640, help="image width (default 640)")
+from alohakit.hardware.session import ceremony
+from alohakit.hardware.session.episodes import RecordSettings
+from alohakit.hardware.session.teleop import Teleop, run_teleop
+from alohakit.robot import FPS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -67,16 +45,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_sim_arguments(parser)
 
 
-def keys_if_terminal():
-    return StdinKeys() if sys.stdin.isatty() else None
-
-
 def run(args: argparse.Namespace) -> int:
-    rig = load_rig(args.rig)
+    """Teleoperate until --seconds or Ctrl-C (the normal end: exit 0); a fault raises."""
+    if args.seconds is not None and args.seconds <= 0:
+        raise ValueError(f"--seconds must be > 0, got {args.seconds:g}")
+    options = bus_options(args)
     if args.sim:
-        return _run_sim(args, rig)
+        sim_spec(args)  # a bad task, camera or size fails before the rig is read
+    rig = load_rig(args.rig)
+    try:
+        if args.sim:
+            settings = RecordSettings(task=args.sim, episodes=1, steps=args.steps, out_dir=Path("."))
+            run_sim_session(args, rig, settings, keys_if_terminal(), record=False)
+        else:
+            _run_real(args, rig, options)
+    except SafeStop as e:
+        if not e.interrupted:
+            raise
+        print(f"\n{e}", file=sys.stderr)
+    return 0
+
+
+def _run_real(args: argparse.Namespace, rig, options: dict) -> None:
     specs = [*rig.pair("leader"), *rig.pair("follower")]
-    with open_arms(specs, **bus_options(args)) as arms:
+    with open_arms(specs, **options) as arms:
         guards = [GuardedArm(a, rig.safety) for a in arms]
         leaders, followers = guards[:2], guards[2:]
         print("opening: arms to the start pose; then close both leader grippers (or press Enter)")
@@ -86,19 +78,14 @@ def run(args: argparse.Namespace) -> int:
                 ceremony.opening(leaders, followers, rig.safety.gripper_current_limit, _start_key())
                 for g in followers:
                     g.set_watchdog(True)
-                teleop = Teleop(leaders, followers)
-                cycles = None if args.seconds is None else round(args.seconds * 50)
+                teleop = Teleop(leaders, followers)  # counts the clamps from here, not the opening's
+                cycles = None if args.seconds is None else round(args.seconds * FPS)
                 summary = run_teleop(teleop, cycles=cycles, on_second=_print_second)
                 print(f"\nteleop: {summary.line()}")
                 ceremony.closing(leaders, followers)
-        except SafeStop as e:
-            print(f"\n{e}", file=sys.stderr)
+        finally:
             if teleop is not None and teleop.clamp_report():
                 print(f"goals clamped: {teleop.clamp_report()}")
-            return 0 if e.interrupted else 1
-        if teleop.clamp_report():
-            print(f"goals clamped: {teleop.clamp_report()}")
-    return 0
 
 
 def _start_key():
@@ -108,28 +95,3 @@ def _start_key():
 
 def _print_second(s: LoopSummary) -> None:
     print(f"\r{s.rate_hz:6.2f} Hz  p99 {s.p99_period_ms:5.1f} ms  missed {s.missed}", end="", flush=True)
-
-
-def _run_sim(args, rig) -> int:
-    from pathlib import Path
-
-    from alohakit.hardware.sim_teleop import make_view, sim_teleop_session
-    from alohakit.sim import make_env
-
-    env = make_env(args.sim, cameras=(args.camera,), height=args.height, width=args.width,
-                   episode_len=args.steps)
-    with open_arms(list(rig.pair("leader")), **bus_options(args)) as arms:
-        leaders = [GuardedArm(a, rig.safety) for a in arms]
-        view = make_view(args.view, env, args.view_file)
-        if args.view == "file":
-            print(f"live view: {Path(args.view_file).resolve()} (refreshed 5 times a second)")
-        settings = RecordSettings(task=args.sim, episodes=1, steps=args.steps, out_dir=Path("."))
-        try:
-            sim_teleop_session(leaders, env, settings, view=view, keys=keys_if_terminal(),
-                               record=False, say=print)
-        except SafeStop as e:
-            print(f"\n{e}", file=sys.stderr)
-            return 0 if e.interrupted else 1
-        finally:
-            view.close()
-    return 0

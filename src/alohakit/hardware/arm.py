@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from alohakit.hardware.bus import DynamixelBus
-from alohakit.hardware.errors import MotorCommError
-from alohakit.hardware.registers import MODEL_NAMES, OperatingMode
+from alohakit.hardware.dynamixel.bus import DynamixelBus
+from alohakit.hardware.dynamixel.errors import MotorCommError
+from alohakit.hardware.dynamixel.registers import MODEL_NAMES, OperatingMode
 from alohakit.hardware.rig import JOINTS, ArmSpec
 
 log = logging.getLogger(__name__)

@@ -23,14 +23,14 @@ from typing import Any
 
 import tomli_w
 
-from alohakit.hardware.registers import BAUD_RATES, CONTROL_TABLES
+from alohakit.hardware.dynamixel.registers import BAUD_RATES, CONTROL_TABLES
 from alohakit.robot import ARM_JOINTS, ARMS, GripperCalibration
 
 ROLES = ("leader", "follower")
 SIDES = ARMS  # ("left", "right")
 #: The seven joints of one arm, in the 14-d layout's order (robot.py).
 JOINTS = (*ARM_JOINTS, "gripper")
-#: Motor models the rig may name: those with a control table (hardware/registers.py).
+#: Motor models the rig may name: those with a control table (hardware/dynamixel/registers.py).
 MOTOR_MODELS = tuple(CONTROL_TABLES)
 BAUDRATES = tuple(BAUD_RATES.values())
 #: Bus_Watchdog counts in units of 20 ms, 1..127 (REFERENCE section 4).

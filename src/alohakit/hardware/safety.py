@@ -21,7 +21,7 @@ import numpy as np
 
 from alohakit.hardware.arm import Arm, ArmState
 from alohakit.hardware.cameras import StaleCameraError
-from alohakit.hardware.errors import MotorError
+from alohakit.hardware.dynamixel.errors import MotorError
 from alohakit.hardware.rig import ArmSpec, SafetyConfig
 
 log = logging.getLogger(__name__)

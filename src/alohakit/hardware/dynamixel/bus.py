@@ -2,7 +2,7 @@
 
 Built on dynamixel-sdk's PortHandler and PacketHandler(2.0); sync writes use its
 GroupSyncWrite. Every transaction has a bounded timeout and a bounded number of retries,
-and a failure raises (``hardware/errors.py``): no method returns 0 or a stale value.
+and a failure raises (``hardware/dynamixel/errors.py``): no method returns 0 or a stale value.
 
 Two deviations from the SDK's defaults, both for a bounded, cheap wait:
 
@@ -28,9 +28,9 @@ import numpy as np
 import serial
 from dynamixel_sdk import GroupSyncWrite, PacketHandler, PortHandler, robotis_def
 
-from alohakit.hardware import errors
-from alohakit.hardware.protocol import ALERT_BIT, MAX_ID, StatusError
-from alohakit.hardware.registers import (
+from alohakit.hardware.dynamixel import errors
+from alohakit.hardware.dynamixel.protocol import ALERT_BIT, MAX_ID, StatusError
+from alohakit.hardware.dynamixel.registers import (
     BAUD_RATES,
     HardwareError,
     Register,

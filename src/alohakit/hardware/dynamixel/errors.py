@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from dynamixel_sdk import robotis_def
 
-from alohakit.hardware.protocol import ALERT_BIT, StatusError
-from alohakit.hardware.registers import HardwareError
+from alohakit.hardware.dynamixel.protocol import ALERT_BIT, StatusError
+from alohakit.hardware.dynamixel.registers import HardwareError
 
 #: Result code (alongside the SDK's) for a status packet saying the motor got our packet
 #: with a bad CRC: the instruction was garbled on the wire, so the bus retries it.

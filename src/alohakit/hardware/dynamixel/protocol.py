@@ -1,6 +1,6 @@
 """Dynamixel Protocol 2.0 packets: CRC-16, byte stuffing, encode and decode.
 
-The host side of the bus talks through dynamixel-sdk (``hardware/bus.py``); this module is
+The host side of the bus talks through dynamixel-sdk (``hardware/dynamixel/bus.py``); this module is
 the independent implementation that the emulator serves and that tests check against the
 e-manual's test vectors (REFERENCE section 4, "Dynamixel Protocol 2.0").
 

@@ -2,7 +2,7 @@
 
 Lets the whole real-robot stack run without a robot: the host opens ``emu.port`` (the
 pty's slave device) with dynamixel-sdk/pyserial exactly as it would open a U2D2, and a
-background thread answers Protocol 2.0 (``hardware/protocol.py``) for every motor.
+background thread answers Protocol 2.0 (``hardware/dynamixel/protocol.py``) for every motor.
 
 What is emulated (REFERENCE section 4; the ROBOTIS e-manual for behaviour not listed there):
 
@@ -37,7 +37,7 @@ profiles, Homing_Offset, gravity (a motor with torque off stays where it is; tes
 with :meth:`set_position`). The wire time of every transaction is computed from the bytes
 and the baud rate (:attr:`transactions`) but not waited out: a pty is faster than a bus.
 
-One motor's table and physics live in ``hardware/emulated_motor.py``; this module serves
+One motor's table and physics live in ``hardware/emulation/motor.py``; this module serves
 the chain: the pty, the packets, Secondary_ID routing, faults and the logs.
 """
 
@@ -54,8 +54,8 @@ import time
 import tty
 from dataclasses import dataclass
 
-from alohakit.hardware.emulated_motor import EmulatedMotor
-from alohakit.hardware.protocol import (
+from alohakit.hardware.emulation.motor import EmulatedMotor
+from alohakit.hardware.dynamixel.protocol import (
     BROADCAST_ID,
     Instruction,
     Packet,
@@ -64,7 +64,7 @@ from alohakit.hardware.protocol import (
     StatusError,
     encode_status,
 )
-from alohakit.hardware.registers import BAUD_RATES, control_table
+from alohakit.hardware.dynamixel.registers import BAUD_RATES, control_table
 
 log = logging.getLogger(__name__)
 

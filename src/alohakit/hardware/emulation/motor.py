@@ -1,6 +1,6 @@
 """One emulated Dynamixel X series motor: its control table bytes and its physics.
 
-The behaviour is documented in ``hardware/emulator.py``, which serves a chain of these on
+The behaviour is documented in ``hardware/emulation/chain.py``, which serves a chain of these on
 a pseudo-terminal; this module holds no I/O. Factory values and limits are the e-manual's
 (REFERENCE section 4 for the addresses and units).
 """
@@ -10,8 +10,8 @@ from __future__ import annotations
 import logging
 import math
 
-from alohakit.hardware.protocol import ALERT_BIT, StatusError
-from alohakit.hardware.registers import (
+from alohakit.hardware.dynamixel.protocol import ALERT_BIT, StatusError
+from alohakit.hardware.dynamixel.registers import (
     BAUD_RATES,
     EEPROM_END,
     MODEL_NUMBERS,

@@ -3,7 +3,7 @@ puppeteer that moves the emulated leader arms the way an operator would (issue 3
 11), so teleop, record and eval --rig run without a robot.
 
 The puppeteer watches the leaders' torque registers to follow the ceremony
-(hardware/ceremony.py): while the leader grippers are released and the arms still held,
+(hardware/session/ceremony.py): while the leader grippers are released and the arms still held,
 it opens and then closes both grippers (the start or keep gesture); once the arms are released it plays a leader
 trajectory into the motors' positions (a scripted motion, or the actions of a recorded
 episode); while the leaders hold torque it leaves them to their goals.
@@ -21,7 +21,7 @@ from dataclasses import replace
 import numpy as np
 
 from alohakit.hardware.arm import radians_to_ticks
-from alohakit.hardware.emulator import MotorChainEmulator
+from alohakit.hardware.emulation.chain import MotorChainEmulator
 from alohakit.hardware.rig import SYNTHETIC_CAMERA, ArmSpec, RigConfig
 from alohakit.robot import DT, START_ARM_POSE
 

@@ -18,9 +18,9 @@ from collections.abc import Callable
 import numpy as np
 
 from alohakit.hardware.loop import DeadlineLoop
-from alohakit.hardware.registers import OperatingMode
+from alohakit.hardware.dynamixel.registers import OperatingMode
 from alohakit.hardware.safety import GuardedArm
-from alohakit.robot import ARM_JOINTS, START_ARM_POSE
+from alohakit.robot import ARM_JOINTS, FPS, START_ARM_POSE
 
 log = logging.getLogger(__name__)
 
@@ -36,13 +36,15 @@ GRIPPER = ("gripper",)
 
 def move(arms: list[GuardedArm], targets: list[np.ndarray], seconds: float) -> None:
     """Move arms together from where they are to (7,) targets, linearly over ``seconds``
-    at 50 Hz; NaN entries in a target keep that joint where it is. Where the step clamp
+    at FPS; NaN entries in a target keep that joint where it is. Where the step clamp
     held a goal back, the targets are then held for up to SETTLE_S more until every goal
-    sent is the target itself."""
+    sent is the target itself. Moving no arms takes no time."""
+    if not arms:
+        return
     starts = [g.read().position.copy() for g in arms]
     ends = [np.where(np.isnan(t), s, t) for s, t in zip(starts, targets)]
-    steps = max(1, round(seconds * 50))
-    for n in DeadlineLoop(cycles=steps + round(SETTLE_S * 50)):
+    steps = max(1, round(seconds * FPS))
+    for n in DeadlineLoop(cycles=steps + round(SETTLE_S * FPS)):
         a = min(1.0, (n + 1) / steps)
         reached = True
         for g, s, e in zip(arms, starts, ends):
@@ -93,7 +95,7 @@ def wait_for_start(leaders: list[GuardedArm], start_requested: Callable[[], bool
     Raises:
         TimeoutError: nothing happened within ``timeout_s``.
     """
-    cycles = None if timeout_s is None else max(1, round(timeout_s * 50))
+    cycles = None if timeout_s is None else max(1, round(timeout_s * FPS))
     for _ in DeadlineLoop(cycles=cycles):
         if start_requested is not None and start_requested():
             return "key"

@@ -18,20 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from alohakit.data.episode import REAL_CAMERAS
-from alohakit.hardware import ceremony
 from alohakit.hardware.arm import open_arms
 from alohakit.hardware.cameras import CameraGroup, rig_cameras
 from alohakit.hardware.loop import DeadlineLoop, LoopSummary
 from alohakit.hardware.rig import RigConfig, load_rig
 from alohakit.hardware.safety import GuardedArm, stop_safely
-from alohakit.robot import ACTION_DIM, DT, START_ARM_POSE
+from alohakit.hardware.session import ceremony
+from alohakit.robot import ACTION_DIM, DT, MAX_REWARD, REAL_CAMERAS, START_ARM_POSE
 
 log = logging.getLogger(__name__)
-
-#: The interface's stage count (alohakit.sim.tasks.MAX_REWARD, not imported: no MuJoCo
-#: on the robot's path); the real robot reports no reward.
-MAX_REWARD = 4
 
 
 class RealEnv:

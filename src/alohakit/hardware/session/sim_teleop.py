@@ -1,11 +1,12 @@
 """Sim teleoperation: real (or emulated) leader arms drive the simulated followers, with
-a live view of a sim camera, recording sim episodes with human actions (issue 3 part 9;
-how the paper collected its human sim data).
+a live view of a sim camera, recording sim episodes with human actions (how the paper
+collected its human sim data: Zhao et al. 2023, "Learning Fine-Grained Bimanual
+Manipulation with Low-Cost Hardware", section V, where the simulated tasks are described).
 
-The loop is the real teleop's: the 50 Hz deadline timer, the leader action (six joints
-one to one, the gripper as the normalized leader angle, which the sim takes as its
-normalized gripper command), the opening for the leaders alone, and the keep / redo /
-quit verdicts of real recording (hardware/recording.py). Each episode records the sim
+The loop is the real teleop's: the deadline timer at robot.FPS, the leader action (six
+joints one to one, the gripper as the normalized leader angle, which the sim takes as its
+normalized gripper command), the opening for the leaders alone, and the operator session
+of real recording (session/episodes.py). Each episode records the sim
 observation before every action, so replaying its actions from the same seed retraces it.
 
 Live view (the machine may be headless): ``window`` opens MuJoCo's passive viewer on the
@@ -19,19 +20,15 @@ import logging
 import os
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from alohakit.data.episode import Episode
-from alohakit.data.hdf5 import write_episode
-from alohakit.hardware import ceremony
-from alohakit.hardware.loop import DeadlineLoop, LoopSummary
-from alohakit.hardware.recording import RecordResult, RecordSettings, decide, diagnosis, next_index
-from alohakit.hardware.safety import GuardedArm, stop_safely
-from alohakit.hardware.teleop import leader_action
+from alohakit.data.episode import EpisodeBuilder
+from alohakit.hardware.loop import DeadlineLoop
+from alohakit.hardware.safety import GuardedArm
+from alohakit.hardware.session.episodes import RecordResult, RecordSettings, Take, run_session
+from alohakit.hardware.session.teleop import leader_action
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +50,8 @@ class FileView:
         self._frame = next(iter(images.values()), None)
 
     def _run(self) -> None:
+        import cv2
+
         while not self._stop.wait(self.period_s):
             frame = self._frame
             if frame is None:
@@ -103,27 +102,17 @@ def make_view(kind: str, env, path: str | Path = "sim_view.jpg"):
     raise ValueError(f"view must be one of {VIEWS}, got {kind!r}")
 
 
-@dataclass(frozen=True)
-class SimEpisodeResult:
-    episode: Episode
-    summary: LoopSummary
-
-
 def record_sim_episode(leaders: list[GuardedArm], env, steps: int, seed: int, view=None,
-                       keys=None) -> SimEpisodeResult:
+                       keys=None) -> Take:
     """Reset the sim with ``seed`` and let the leaders drive it for ``steps`` cycles (or
     until the key 's'). Returns the episode (sim, env_state, images of env.cameras)."""
     obs, info = env.reset(seed=seed)
-    qpos, qvel, env_state, action = [], [], [], []
-    frames: dict[str, list[np.ndarray]] = {cam: [] for cam in obs["images"]}
+    builder = EpisodeBuilder(sim=True)
     max_reward = int(info["max_reward"])
     loop = DeadlineLoop(cycles=steps)
     for _ in loop:
         a = np.concatenate([leader_action(g.arm.spec, g.read().position) for g in leaders])  # (14,)
-        qpos.append(obs["qpos"]), qvel.append(obs["qvel"]), env_state.append(obs["env_state"])
-        for cam, image in obs["images"].items():
-            frames[cam].append(image)
-        action.append(a)
+        builder.add(obs["qpos"], obs["qvel"], a, images=obs["images"], env_state=obs["env_state"])
         obs, _, _, _, info = env.step(a)
         max_reward = max(max_reward, int(info["max_reward"]))
         if view is not None:
@@ -131,23 +120,19 @@ def record_sim_episode(leaders: list[GuardedArm], env, steps: int, seed: int, vi
         if keys is not None and keys.poll() == "s":
             loop.stop()
     summary = loop.stats.summary()
-    episode = Episode(
-        qpos=np.array(qpos), qvel=np.array(qvel), action=np.array(action),
-        env_state=np.array(env_state), images={c: np.stack(f) for c, f in frames.items() if f},
-        sim=True,
-        attrs={"task": env.task_name, "seed": int(seed), "max_reward": max_reward,
-               "success": bool(max_reward >= env.max_reward), "human": True,
-               "mean_rate_hz": round(summary.rate_hz, 3)},
-    )
-    return SimEpisodeResult(episode, summary)
+    episode = builder.build({"task": env.task_name, "seed": int(seed), "max_reward": max_reward,
+                             "success": bool(max_reward >= env.max_reward), "human": True,
+                             "mean_rate_hz": round(summary.rate_hz, 3)})
+    return Take(episode, summary, (f"task reward {max_reward}/{env.max_reward}",))
 
 
 def sim_teleop_session(leaders: list[GuardedArm], env, settings: RecordSettings, first_seed: int = 0,
                        view=None, keys=None, record: bool = True,
                        say: Callable[[str], None] = log.info) -> RecordResult:
-    """Human sim demonstrations: per episode the leaders' opening (start pose, start
-    gesture), one sim episode, the verdict; kept episodes are written. Without
-    ``record`` it only teleoperates, episode after episode, until Ctrl-C.
+    """Human sim demonstrations in the operator session of session/episodes.py: per
+    episode the leaders' opening (start pose, start gesture), one sim episode, the
+    verdict; kept episodes are written. Without ``record`` it only teleoperates, episode
+    after episode, until Ctrl-C.
 
     Episode i uses seed ``first_seed + i`` over all attempts, so every file's ``seed``
     attribute reproduces its object pose.
@@ -155,36 +140,14 @@ def sim_teleop_session(leaders: list[GuardedArm], env, settings: RecordSettings,
     Raises:
         SafeStop: Ctrl-C or a leader motor error; files already written are complete.
     """
-    settings.out_dir.mkdir(parents=True, exist_ok=True)
-    result = RecordResult()
-    seed = first_seed
-    with stop_safely(leaders):
-        while not record or len(result.paths) < settings.episodes:
-            index = next_index(settings.out_dir)
-            say(f"sim episode {index} (seed {seed}): close both leader grippers (or Enter) to start")
-            ceremony.opening(leaders, [], 0, start_requested=(lambda: keys.poll() is not None) if keys else None)
-            run = record_sim_episode(leaders, env, settings.steps, seed, view, keys)
-            seed += 1
-            for g in leaders:
-                g.hold()
-                g.arm.torque(True)
-            result.summaries.append(run.summary)
-            slow = run.summary.rate_hz < settings.min_rate_hz
-            say(f"{diagnosis(run.summary, settings.min_rate_hz)}; task reward "
-                f"{run.episode.attrs['max_reward']}/{env.max_reward}")
-            if not record:
-                continue
-            verdict = decide(leaders, keys, slow)
-            if verdict == "redo":
-                result.redone += 1
-                continue
-            path = settings.out_dir / f"episode_{index}.hdf5"
-            if path.exists():
-                raise FileExistsError(f"{path} appeared while recording; not overwriting it")
-            write_episode(path, run.episode, compression=settings.compression)
-            result.paths.append(path)
-            say(f"wrote {path}")
-            if verdict == "quit":
-                break
-        ceremony.closing(leaders, [])
-    return result
+    attempts = 0  # every attempt takes the next seed, a redo included
+
+    def record_one(index: int) -> Take:
+        nonlocal attempts
+        attempts += 1
+        return record_sim_episode(leaders, env, settings.steps, first_seed + attempts - 1, view, keys)
+
+    def prompt(index: int, kept: int) -> str:
+        return f"sim episode {index} (seed {first_seed + attempts}): close both leader grippers (or Enter) to start"
+
+    return run_session(settings, leaders, [], 0, record_one, prompt, keys, record, say)
