@@ -25,10 +25,11 @@ T = 6
 
 
 def make_episode(rng: np.random.Generator, *, real: bool = False) -> Episode:
-    """Random episode whose floats are exactly representable in float32."""
+    """Random episode whose floats are exactly representable in float32 and lie within the
+    plausibility bands the reader applies to files without checksums."""
 
     def f32(*shape):
-        return rng.normal(size=shape).astype(np.float32)
+        return rng.uniform(-1, 1, size=shape).astype(np.float32)
 
     return Episode(
         qpos=f32(T, 14),

@@ -14,7 +14,16 @@ Extras that old readers ignore: the other scalar attributes (``task``, ``seed``,
 ``/observations/env_state`` (T, S) float32.
 
 Images may pass through an HDF5 filter (gzip, the default, or lzf), which every h5py
-reader decodes transparently. The reader also loads the act-plus-plus compressed layout:
+reader decodes transparently. Every dataset is chunked and carries HDF5's Fletcher-32
+checksum filter (h5py docs, "Filter pipeline": ``fletcher32=True``; it is applied after
+compression, so it covers the stored bytes), which the HDF5 library verifies on every read
+and which readers of the original layout decode without knowing of it. The file is written
+with the HDF5 1.8 object formats (``libver=("v108", "latest")``, h5py docs "Version
+bounding"), whose object headers and superblock carry checksums of their own (HDF5 File
+Format Specification, version 2 object headers), so the attributes are covered too. Files
+without checksums (the original ACT's, older alohakit recordings) get plausibility checks
+on load instead (``_check_values``): finite numbers, joint angles and grippers in loose
+bands. The reader also loads the act-plus-plus compressed layout:
 ``attrs['compress'] = True``, each image dataset (T, padded_len) uint8 holding one JPEG per
 frame zero-padded to the longest, and ``/compress_len`` (n_cams, T).
 
@@ -35,7 +44,7 @@ import numpy as np
 
 from alohakit import __version__
 from alohakit.data.episode import Episode
-from alohakit.robot import FPS, STATE_DIM
+from alohakit.robot import FPS, GRIPPER_INDICES, STATE_DIM
 
 SIM_ATTR = "sim"
 COMPRESS_ATTR = "compress"
@@ -58,6 +67,21 @@ DEFAULT_COMPRESSION = "gzip"
 GZIP_LEVEL = 1
 
 _FLOAT_DTYPE = np.float32  # the original ACT's datasets are h5py's default float32
+#: Oldest HDF5 object formats the writer uses: 1.8's, the first with metadata checksums.
+LIBVER = ("v108", "latest")
+#: What h5py and the HDF5 library raise on a damaged file: OSError for a failed read or a
+#: checksum mismatch, RuntimeError for broken metadata ("actual len exceeds EOA"), KeyError,
+#: ValueError and TypeError for undecodable object headers or attributes.
+_H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError, IndexError, UnicodeDecodeError)
+
+#: Loose plausibility bands for files without checksums: a damaged float is often NaN, inf or
+#: astronomically large. Joint angles of the ViperX arms stay well within a few turns; the
+#: gripper entries are normalized (0 closed, 1 open); velocities and object poses are bounded
+#: by far more than any recording reaches.
+MAX_ABS_ANGLE = 4 * np.pi
+GRIPPER_BAND = (-1.0, 2.0)
+MAX_ABS_VELOCITY = 1e3
+MAX_ABS_OTHER = 1e6
 
 
 class EpisodeFormatError(ValueError):
@@ -93,7 +117,7 @@ def write_episode(path: str | os.PathLike, episode: Episode, compression: str = 
     # not mkstemp, whose 0600 mode would stay on the renamed file.
     tmp_name = path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
     try:
-        with h5py.File(tmp_name, "w") as f:
+        with h5py.File(tmp_name, "w", libver=LIBVER) as f:
             # Attributes in a fixed order so that equal episodes give byte-identical files.
             f.attrs[SIM_ATTR] = bool(episode.sim)
             for key in sorted(attrs):
@@ -111,6 +135,7 @@ def write_episode(path: str | os.PathLike, episode: Episode, compression: str = 
                     cam,
                     data=frames,
                     chunks=(1, *frames.shape[1:]),  # one frame per chunk: random access
+                    fletcher32=True,
                     compression=None if compression == "none" else compression,
                     compression_opts=GZIP_LEVEL if compression == "gzip" else None,
                 )
@@ -122,7 +147,10 @@ def write_episode(path: str | os.PathLike, episode: Episode, compression: str = 
 
 
 def _write_array(f: h5py.File, key: str, array: np.ndarray) -> None:
-    f.create_dataset(key, data=np.asarray(array, dtype=_FLOAT_DTYPE))
+    data = np.asarray(array, dtype=_FLOAT_DTYPE)
+    # Fletcher-32 needs a chunked dataset; one chunk holds the whole (small) array.
+    chunked = data.size > 0  # HDF5 has no chunks for an empty dataset
+    f.create_dataset(key, data=data, chunks=data.shape if chunked else None, fletcher32=chunked)
 
 
 def read_episode(path: str | os.PathLike) -> Episode:
@@ -164,7 +192,7 @@ class EpisodeFile:
                 self._file = h5py.File(self.path, "r")
             except FileNotFoundError as e:
                 raise EpisodeFormatError(f"{self.path}: no such episode file") from e
-            except OSError as e:
+            except _H5_ERRORS as e:
                 raise EpisodeFormatError(
                     f"{self.path}: cannot open as HDF5 (truncated or corrupt file?): {e}"
                 ) from e
@@ -259,15 +287,27 @@ class EpisodeFile:
         """(T, S) object poses per step, or None (files not written by alohakit)."""
         return self._array(ENV_STATE_KEY) if ENV_STATE_KEY in self._checked.optional else None
 
+    @property
+    def checksummed(self) -> bool:
+        """True if every dataset carries a Fletcher-32 checksum (files alohakit writes)."""
+        return self._checked.checksummed
+
     def _array(self, key: str) -> np.ndarray:
         if key not in self._cache:
-            self._cache[key] = self._read(key, ())
+            array = self._read(key, ())
+            if not self._checked.checksummed:
+                _check_values(array, key, self.path)
+            self._cache[key] = array
         return self._cache[key]
 
     def _read(self, key: str, selection) -> np.ndarray:
         try:
             return self._h5()[key][selection]
-        except OSError as e:  # h5py reports a damaged chunk or a short read as OSError
+        except EpisodeFormatError:
+            raise
+        except _H5_ERRORS as e:
+            # A damaged chunk, a short read or a Fletcher-32 mismatch ("Data error (checksum
+            # failed)" in HDF5's H5Zfletcher32.c) all surface here.
             raise EpisodeFormatError(f"{self.path}: cannot read {key!r} (truncated or corrupt file?): {e}") from e
 
     # -- images ---------------------------------------------------------------------------
@@ -337,18 +377,27 @@ def _decode_jpeg(buffer: np.ndarray, path: Path, key: str, t: int) -> np.ndarray
 class _Layout:
     """The checked structure of one file: length, cameras and their storage, attrs."""
 
-    def __init__(self, length: int, cameras: dict[str, str], compressed: bool, attrs: dict, optional: set[str]):
+    def __init__(self, length: int, cameras: dict[str, str], compressed: bool, attrs: dict, optional: set[str],
+                 checksummed: bool = False):
         self.length = length
         self.cameras = cameras  # name -> "raw" (T, H, W, 3) or "jpeg" (T, padded_len)
         self.compressed = compressed
         self.attrs = attrs
         self.optional = optional  # optional datasets present
+        self.checksummed = checksummed  # every dataset has the Fletcher-32 filter
+
+    def __setstate__(self, state: dict) -> None:  # layouts pickled before ``checksummed``
+        self.__dict__.update({"checksummed": False, **state})
 
     @classmethod
     def check(cls, f: h5py.File, path: Path) -> _Layout:
         try:
-            return cls._check(f, path)
-        except OSError as e:
+            layout = cls._check(f, path)
+            layout.checksummed = all(ds.fletcher32 for ds in _datasets(f))
+            return layout
+        except EpisodeFormatError:
+            raise
+        except _H5_ERRORS as e:
             raise EpisodeFormatError(f"{path}: cannot read the file's structure (corrupt file?): {e}") from e
 
     @classmethod
@@ -400,6 +449,39 @@ class _Layout:
                     f"{path}: {COMPRESS_LEN_KEY!r} must be (n_cams, T) = ({n_jpeg}, {length}), got {ds.shape}"
                 )
         return cls(length, cameras, compressed, attrs, optional)
+
+
+def _datasets(f: h5py.File) -> list[h5py.Dataset]:
+    found: list[h5py.Dataset] = []
+    f.visititems(lambda _, obj: found.append(obj) if isinstance(obj, h5py.Dataset) else None)
+    return found
+
+
+def _check_values(array: np.ndarray, key: str, path: Path) -> None:
+    """Plausibility of a float array from a file without checksums; names the first bad step."""
+    bad = ~np.isfinite(array)
+    what = "not a finite number"
+    if not bad.any():
+        if key in (QPOS_KEY, ACTION_KEY):
+            limits = np.full(array.shape[1], MAX_ABS_ANGLE)
+            joints = np.ones(array.shape[1], bool)
+            joints[list(GRIPPER_INDICES)] = False
+            low, high = GRIPPER_BAND
+            grip = array[:, list(GRIPPER_INDICES)]
+            bad = np.zeros(array.shape, bool)
+            bad[:, joints] = np.abs(array[:, joints]) > limits[joints]
+            bad[:, list(GRIPPER_INDICES)] = (grip < low) | (grip > high)
+            what = f"outside the plausible range (|joint| <= {MAX_ABS_ANGLE:.4g} rad, gripper in {GRIPPER_BAND})"
+        else:
+            limit = MAX_ABS_VELOCITY if key == QVEL_KEY else MAX_ABS_OTHER
+            bad = np.abs(array) > limit
+            what = f"outside the plausible range |x| <= {limit:g}"
+    if bad.any():
+        step, dim = (int(i[0]) for i in np.nonzero(bad))
+        raise EpisodeFormatError(
+            f"{path}: {key!r}[{step}, {dim}] = {array[step, dim]!r} is {what}; the file has no checksums, "
+            "so this is the first sign of damage (or of a recording fault)"
+        )
 
 
 def _dataset(f: h5py.File, key: str, path: Path) -> h5py.Dataset:
