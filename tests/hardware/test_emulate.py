@@ -27,8 +27,14 @@ def test_emulate_then_teleop_and_record_sim(tmp_path, capsys):
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 30
+        shown = []
         while "serving" not in (line := proc.stdout.readline()):
             assert line and time.monotonic() < deadline, "alohakit emulate did not start"
+            shown.append(line)
+        hint = [proc.stdout.readline(), proc.stdout.readline()]
+        # the ports, then the hint last; not the whole rig file
+        assert sum("/dev/pts/" in line for line in shown) == 4 and not any("[arms" in line for line in shown)
+        assert hint == [f"rig file: {rig_file}\n", f"in another terminal: alohakit teleop --rig {rig_file}\n"]
         rig = load_rig(rig_file)
         assert all(a.port.startswith("/dev/pts/") for a in rig.arms.values())
         assert set(rig.cameras.values()) == {"synthetic"}
@@ -43,3 +49,13 @@ def test_emulate_then_teleop_and_record_sim(tmp_path, capsys):
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_emulate_rejects_bad_options_before_starting_anything(tmp_path, capsys):
+    assert cli.main(["emulate", "--period", "0", "--out", str(tmp_path / "r.toml")]) == 2
+    assert "alohakit emulate: error: --period must be > 0" in capsys.readouterr().err
+    assert cli.main(["emulate", "--out", str(tmp_path / "missing" / "r.toml")]) == 2
+    assert "--out" in capsys.readouterr().err
+    assert cli.main(["emulate", "--leader-trajectory", str(tmp_path / "none.hdf5")]) == 2
+    assert "--leader-trajectory" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())

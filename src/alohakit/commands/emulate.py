@@ -4,7 +4,8 @@
 
 Starts one emulated chain per arm of the rig (every motor ID and model, shadows following
 their masters), writes a rig file whose ports point at the pseudo-terminals and whose
-cameras are synthetic, prints it, and serves until Ctrl-C. In another terminal,
+cameras are synthetic, prints the ports and then, last, the rig file's path with the
+command to try, and serves until Ctrl-C. In another terminal,
 ``alohakit teleop --rig emulated_rig.toml`` (or record, or eval --rig) then runs as on the
 robot. The emulated leaders are moved by a puppeteer: it makes the start and keep
 gestures with the grippers and, once the leaders are released, plays a scripted motion or
@@ -17,7 +18,6 @@ import argparse
 import time
 from pathlib import Path
 
-from alohakit.hardware.emulated import emulated_rig, recorded_trajectory, scripted_trajectory
 from alohakit.hardware.rig import load_rig, save_rig
 
 
@@ -37,7 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Serve until --seconds or Ctrl-C (the normal end: exit 0)."""
+    out = _check_options(args)
     rig = load_rig(args.rig)
+    from alohakit.hardware.emulation.rig import emulated_rig, recorded_trajectory, scripted_trajectory
+
     if args.leader_trajectory:
         from alohakit.data.hdf5 import EpisodeFile
 
@@ -45,13 +49,12 @@ def run(args: argparse.Namespace) -> int:
     else:
         trajectory = scripted_trajectory(period_s=args.period)
     with emulated_rig(rig, trajectory, time_constant_s=args.time_constant) as (emulated, emulators):
-        path = save_rig(emulated, Path(args.out))
+        path = save_rig(emulated, out)
         print(f"emulating {len(emulators)} arms of {rig.name}:")
         for name, emu in emulators.items():
             print(f"  {name:<15} {emu.port}  ({len(emulated.arms[name].motor_models)} motors)")
-        print(f"wrote {path}; try: alohakit teleop --rig {path}")
-        print(path.read_text(), flush=True)
         print("serving; Ctrl-C stops", flush=True)
+        print(f"rig file: {path}\nin another terminal: alohakit teleop --rig {path}", flush=True)
         try:
             start = time.monotonic()
             while args.seconds is None or time.monotonic() - start < args.seconds:
@@ -60,3 +63,20 @@ def run(args: argparse.Namespace) -> int:
             pass
     print("emulators stopped")
     return 0
+
+
+def _check_options(args: argparse.Namespace) -> Path:
+    """ValueError/FileNotFoundError naming the option, before anything is started.
+    Returns the --out path."""
+    for flag, value in (("--period", args.period), ("--time-constant", args.time_constant),
+                        ("--seconds", args.seconds)):
+        if value is not None and value <= 0:
+            raise ValueError(f"{flag} must be > 0 seconds, got {value:g}")
+    if args.leader_trajectory and not Path(args.leader_trajectory).is_file():
+        raise FileNotFoundError(f"--leader-trajectory {args.leader_trajectory}: no such episode file")
+    out = Path(args.out)
+    if out.is_dir():
+        raise IsADirectoryError(f"--out {out} is a folder; give the rig file's path, e.g. {out / 'emulated_rig.toml'}")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"--out {out}: the folder {out.parent} does not exist")
+    return out

@@ -1,44 +1,12 @@
 """A chain of emulated Dynamixel X series motors behind a pseudo-terminal.
 
-Lets the whole real-robot stack run without a robot: the host opens ``emu.port`` (the
-pty's slave device) with dynamixel-sdk/pyserial exactly as it would open a U2D2, and a
-background thread answers Protocol 2.0 (``hardware/dynamixel/protocol.py``) for every motor.
-
-What is emulated (REFERENCE section 4; the ROBOTIS e-manual for behaviour not listed there):
-
-* A control table per model with its EEPROM defaults; reads of any register, writes that
-  cover whole registers. Read-only registers and EEPROM writes with torque on are refused
-  with the access error; a Goal_Position outside [Min_Position, Max_Position] in position
-  mode gets the data limit error and is not applied.
-* Torque and operating modes. In the position modes (3, 4, 5) the position follows the goal
-  as a first-order lag with time constant ``time_constant_s`` in wall time; velocity mode
-  integrates Goal_Velocity; current and PWM modes hold still. Present_Velocity is the
-  lag's derivative; Present_Current (Present_Load on XL/XC models) is proportional to the
-  position error, clipped to Current_Limit (and Goal_Current in mode 5). Turning torque on
-  sets Goal_Position to the present position, so the motor does not jump.
-* Hardware errors: :meth:`trigger_overload` sets the overload bit, turns torque off and
-  puts the alert bit in every status packet; torque cannot be turned on again; only a
-  REBOOT clears it. A reboot answers first, then resets RAM to defaults and stays silent
-  for ``boot_s``.
-* Secondary_ID: a motor whose Secondary_ID names another ID obeys instructions sent to that
-  ID without answering (the shadow shoulder and elbow motors follow their masters).
-* Bus_Watchdog (units of 20 ms): once armed, if no instruction for the motor arrives within
-  the period, the motor stops: Goal_Position is frozen at the present position,
-  Bus_Watchdog reads -1, and writes of Goal_* registers get the data range error until the
-  host writes Bus_Watchdog = 0. Torque stays on. Any instruction that addresses the motor
-  (its ID, its Secondary_ID, broadcast, or its ID in a sync list) counts as communication.
-* Baud rate: a motor ignores packets when the host's port speed differs from its Baud_Rate
-  (on a real bus it would see garbage), which is what a wrong ``--baud`` looks like.
-* Faults on demand (:meth:`inject`): a dropped reply, a corrupt CRC, a late reply, a motor
-  that stops answering.
-
-Not emulated: Status_Return_Level (every instruction to one ID is answered), Drive_Mode,
-profiles, Homing_Offset, gravity (a motor with torque off stays where it is; tests move it
-with :meth:`set_position`). The wire time of every transaction is computed from the bytes
-and the baud rate (:attr:`transactions`) but not waited out: a pty is faster than a bus.
-
-One motor's table and physics live in ``hardware/emulation/motor.py``; this module serves
-the chain: the pty, the packets, Secondary_ID routing, faults and the logs.
+The host opens ``emu.port`` (the pty's slave device) with dynamixel-sdk/pyserial exactly
+as it would open a U2D2, and a background thread answers Protocol 2.0
+(``hardware/dynamixel/protocol.py``) for every motor. What is and is not emulated is
+listed in the package docstring (``hardware/emulation/__init__.py``). One motor's table
+and physics live in ``emulation/motor.py``, the pty and the wire time in
+``emulation/wire.py``; this module serves the chain: the packets, Secondary_ID routing,
+faults and the logs.
 """
 
 from __future__ import annotations
@@ -51,10 +19,7 @@ import struct
 import termios
 import threading
 import time
-import tty
-from dataclasses import dataclass
 
-from alohakit.hardware.emulation.motor import EmulatedMotor
 from alohakit.hardware.dynamixel.protocol import (
     BROADCAST_ID,
     Instruction,
@@ -65,29 +30,12 @@ from alohakit.hardware.dynamixel.protocol import (
     encode_status,
 )
 from alohakit.hardware.dynamixel.registers import BAUD_RATES, control_table
+from alohakit.hardware.emulation.motor import EmulatedMotor
+from alohakit.hardware.emulation.wire import Transaction, bus_time_s, open_raw_pty
 
 log = logging.getLogger(__name__)
 
 FAULTS = ("drop_reply", "corrupt_crc", "late_reply", "silent")
-
-
-@dataclass(frozen=True)
-class Transaction:
-    """One instruction packet and its replies, as the bus would carry them."""
-
-    received_s: float  # time.monotonic() when the instruction arrived
-    instruction: int
-    motor_id: int  # the packet's ID (BROADCAST_ID for sync reads and writes)
-    bytes_in: int  # host -> motors
-    bytes_out: int  # motors -> host
-    replies: int
-    wire_s: float  # bytes at 10 bits each at the baud rate + each reply's return delay
-
-
-def bus_time_s(n_bytes_in: int, n_bytes_out: int, baudrate: int, return_delays_us: float = 0.0) -> float:
-    """Time a transaction occupies the bus: 10 bits per byte (start, 8 data, stop) each
-    way at ``baudrate``, plus the replying motors' total Return_Delay_Time in us."""
-    return (n_bytes_in + n_bytes_out) * 10 / baudrate + return_delays_us * 1e-6
 
 
 class MotorChainEmulator:
@@ -96,7 +44,7 @@ class MotorChainEmulator:
     Args:
         motors: motor ID -> model name (``"XM430-W350"``, ``"XM540-W270"``,
             ``"XL430-W250"``, ``"XC430-W150"``).
-        baudrate: the motors' Baud_Rate at start (a value of REFERENCE section 4).
+        baudrate: the motors' Baud_Rate at start (a rate of the Baud_Rate table, https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#baud-rate8).
         secondary: shadow ID -> master ID; sets the shadow's Secondary_ID.
         time_constant_s: the first-order lag of the position response.
         late_reply_s: how late a "late_reply" fault answers; longer than the host's timeout
@@ -163,14 +111,7 @@ class MotorChainEmulator:
         """Open the pty and start answering. Returns self."""
         if self._thread is not None:
             raise RuntimeError("emulator already started")
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # no echo, no line discipline: a byte pipe like a serial line
-        speed = getattr(termios, f"B{self.baudrate}", None)
-        if speed is not None:
-            attrs = termios.tcgetattr(self._slave)
-            attrs[4] = attrs[5] = speed
-            termios.tcsetattr(self._slave, termios.TCSANOW, attrs)
-        self.port = os.ttyname(self._slave)
+        self._master, self._slave, self.port = open_raw_pty(self.baudrate)
         self._stop.clear()
         self._thread = threading.Thread(target=self._serve, name=f"dxl-emulator {self.port}", daemon=True)
         self._thread.start()
