@@ -19,6 +19,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record-sim": ("record_sim", "record scripted sim demonstrations as ACT-format episodes"),
     "replay": ("replay", "replay an episode's actions in the sim and report success"),
     "video": ("video", "write an mp4 tiling all cameras of an episode"),
+    "convert": ("convert", "convert ACT HDF5 episodes to a LeRobot v3.0 dataset and back"),
+    "check": ("check", "read every episode of a folder fully and list the damaged ones"),
     "plot": ("plot", "plot qpos against action for all 14 dimensions of an episode"),
     "train": ("train", "train a policy (ACT) on a folder of episodes"),
     "eval": ("evaluate", "roll out a trained policy in the sim or on the robot"),
