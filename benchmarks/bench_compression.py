@@ -22,6 +22,46 @@ import numpy as np
 
 from alohakit.data.hdf5 import COMPRESSIONS, EpisodeFile, write_episode
 from alohakit.scripted import scripted_episode
+from alohakit.sim import SimSpec
+
+
+def measure(episode, paths: dict, ts, repeats: int) -> tuple[dict, dict, dict, dict, dict]:
+    """Write times, open-and-read and read times per frame, full-read times (lists of
+    seconds per filter) and file sizes in MB, each measurement interleaving the filters."""
+    writes = {c: [] for c in COMPRESSIONS}
+    opened = {c: [] for c in COMPRESSIONS}
+    decoded = {c: [] for c in COMPRESSIONS}
+    sequential = {c: [] for c in COMPRESSIONS}
+    # Every measurement interleaves the filters, so that a change in the machine's
+    # load (it is shared) hits all of them alike.
+    for _ in range(repeats):
+        for c in COMPRESSIONS:
+            t0 = time.perf_counter()
+            write_episode(paths[c], episode, compression=c)
+            writes[c].append(time.perf_counter() - t0)
+    files = {c: EpisodeFile(paths[c]) for c in COMPRESSIONS}
+    for t in ts:
+        for c in COMPRESSIONS:
+            # A random frame from a freshly opened file, as a sampler that reopens files does.
+            t0 = time.perf_counter()
+            with EpisodeFile(paths[c]) as ef:
+                frame = ef.image("top", int(t))
+            opened[c].append(time.perf_counter() - t0)
+            assert np.array_equal(frame, episode.images["top"][t])
+            # The same frame from a file kept open: decoding alone.
+            t0 = time.perf_counter()
+            files[c].image("top", int(t))
+            decoded[c].append(time.perf_counter() - t0)
+    for _ in range(repeats):
+        for c in COMPRESSIONS:
+            t0 = time.perf_counter()
+            for t in range(len(episode)):
+                files[c].image("top", t)
+            sequential[c].append(time.perf_counter() - t0)
+    sizes = {c: paths[c].stat().st_size / 1e6 for c in COMPRESSIONS}
+    for ef in files.values():
+        ef.close()
+    return writes, opened, decoded, sequential, sizes
 
 
 def main() -> None:
@@ -35,48 +75,17 @@ def main() -> None:
     args = parser.parse_args()
 
     t0 = time.perf_counter()
-    episode, info = scripted_episode("transfer_cube", 0, cameras=("top",), height=args.height, width=args.width,
-                                     render="fast", episode_len=args.episode_len)
+    spec = SimSpec("transfer_cube", cameras=("top",), height=args.height, width=args.width, render="fast",
+                   episode_len=args.episode_len)
+    episode, info = scripted_episode(spec, 0)
     print(f"recorded 1 episode {args.episode_len}x{args.height}x{args.width} (success {info['success']}) "
           f"in {time.perf_counter() - t0:.1f} s")
     raw_mb = episode.images["top"].nbytes / 1e6
     rng = np.random.default_rng(0)
     ts = rng.integers(0, len(episode), args.frames)
     paths = {c: Path(tempfile.mkdtemp(dir=args.out_dir)) / f"episode_{c}.hdf5" for c in COMPRESSIONS}
-    writes = {c: [] for c in COMPRESSIONS}
-    opened = {c: [] for c in COMPRESSIONS}
-    decoded = {c: [] for c in COMPRESSIONS}
-    sequential = {c: [] for c in COMPRESSIONS}
     try:
-        # Every measurement interleaves the filters, so that a change in the machine's
-        # load (it is shared) hits all of them alike.
-        for _ in range(args.repeats):
-            for c in COMPRESSIONS:
-                t0 = time.perf_counter()
-                write_episode(paths[c], episode, compression=c)
-                writes[c].append(time.perf_counter() - t0)
-        files = {c: EpisodeFile(paths[c]) for c in COMPRESSIONS}
-        for t in ts:
-            for c in COMPRESSIONS:
-                # A random frame from a freshly opened file, as a sampler that reopens files does.
-                t0 = time.perf_counter()
-                with EpisodeFile(paths[c]) as ef:
-                    frame = ef.image("top", int(t))
-                opened[c].append(time.perf_counter() - t0)
-                assert np.array_equal(frame, episode.images["top"][t])
-                # The same frame from a file kept open: decoding alone.
-                t0 = time.perf_counter()
-                files[c].image("top", int(t))
-                decoded[c].append(time.perf_counter() - t0)
-        for _ in range(args.repeats):
-            for c in COMPRESSIONS:
-                t0 = time.perf_counter()
-                for t in range(len(episode)):
-                    files[c].image("top", t)
-                sequential[c].append(time.perf_counter() - t0)
-        sizes = {c: paths[c].stat().st_size / 1e6 for c in COMPRESSIONS}
-        for ef in files.values():
-            ef.close()
+        writes, opened, decoded, sequential, sizes = measure(episode, paths, ts, args.repeats)
     finally:
         for path in paths.values():
             path.unlink(missing_ok=True)

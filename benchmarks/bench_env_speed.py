@@ -1,7 +1,7 @@
 """Env steps per second: alohakit's sim env against gym-aloha's, same task, same process.
 
 gym-aloha renders three cameras (top, angle, front_close) at 480x640 with the stock
-settings on every step (REFERENCE section 1). Measured here: our env physics only, with the
+settings on every step (get_observation in gym_aloha/tasks/sim.py). Measured here: our env physics only, with the
 top camera at 480x640 stock and fast, and with the same three cameras stock (parity
 check); then the ratios. Timings on a shared machine are noisy: compare the ratios.
 
@@ -16,10 +16,8 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # dm_control (gym-aloha) reads it at import
 
-import numpy as np  # noqa: E402
-
 from alohakit.robot import start_qpos  # noqa: E402
-from alohakit.sim import make_env  # noqa: E402
+from alohakit.sim import TASK_NAMES, SimSpec, make_env  # noqa: E402
 
 GYM_ALOHA_IDS = {
     "transfer_cube": "gym_aloha/AlohaTransferCube-v0",
@@ -42,7 +40,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=50, help="steps per rendered configuration")
     parser.add_argument("--physics-steps", type=int, default=1000, help="steps for physics only")
-    parser.add_argument("--task", default="transfer_cube", choices=sorted(GYM_ALOHA_IDS))
+    parser.add_argument("--task", default="transfer_cube", choices=[t for t in TASK_NAMES if t in GYM_ALOHA_IDS])
     args = parser.parse_args()
 
     import gymnasium as gym
@@ -56,7 +54,7 @@ def main() -> None:
         ("alohakit top+angle+front_close stock", dict(cameras=THREE, render="stock"), args.steps),
     ]
     for name, kwargs, steps in configs:
-        env = make_env(args.task, **kwargs)
+        env = make_env(SimSpec(args.task, **kwargs))
         results[name] = steps_per_second(env, steps)
         env.close()
     env = gym.make(GYM_ALOHA_IDS[args.task])

@@ -3,8 +3,7 @@
 Physics only (no cameras). Prints per task: replay successes, mocap-rollout successes, the
 distribution of the highest reward stage and of the stage at the last step (a transfer
 whose cube fell after the hand-over touch still scores 4 as its highest), and the
-comparison with the issue's targets (>= 99% transfer cube, >= 95% insertion, of 200 seeded
-episodes on the pinned MuJoCo).
+comparison with the targets below (of 200 seeded episodes on the pinned MuJoCo).
 
     python benchmarks/bench_scripted_success.py --episodes 200
 """
@@ -18,7 +17,9 @@ import time
 import mujoco
 
 from alohakit.scripted import scripted_episode
+from alohakit.sim import TASK_NAMES, SimSpec
 
+#: Lowest replay success rate each task should reach.
 TARGETS = {"transfer_cube": 0.99, "insertion": 0.95}
 
 
@@ -32,7 +33,7 @@ def peg_in_socket(env_state) -> bool:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=200, help="seeds 0..N-1 per task")
-    parser.add_argument("--tasks", nargs="+", default=list(TARGETS), choices=list(TARGETS),
+    parser.add_argument("--tasks", nargs="+", default=list(TASK_NAMES), choices=TASK_NAMES,
                         help="tasks to measure")
     parser.add_argument("--first-seed", type=int, default=0, help="first seed")
     args = parser.parse_args()
@@ -46,7 +47,7 @@ def main() -> None:
         failed = []
         inserted = 0
         for seed in range(args.first_seed, args.first_seed + args.episodes):
-            episode, result = scripted_episode(task, seed, cameras=())
+            episode, result = scripted_episode(SimSpec(task, cameras=()), seed)
             inserted += task == "insertion" and peg_in_socket(episode.env_state[-1])
             replay_ok += result["success"]
             mocap_ok += result["mocap_success"]
@@ -55,10 +56,11 @@ def main() -> None:
             if not result["success"]:
                 failed.append((seed, result["max_reward"], result["mocap_max_reward"]))
         rate = replay_ok / args.episodes
-        verdict = "meets" if rate >= TARGETS[task] else "MISSES"
+        target = TARGETS.get(task, 1.0)
+        verdict = "meets" if rate >= target else "MISSES"
         print(
             f"{task}: replay success {replay_ok}/{args.episodes} = {rate:.1%} "
-            f"({verdict} the target {TARGETS[task]:.0%}); "
+            f"({verdict} the target {target:.0%}); "
             f"mocap rollout {mocap_ok}/{args.episodes}; "
             f"replay max stage counts {dict(sorted(stages.items()))}, "
             f"stage at the last step {dict(sorted(final_stages.items()))}; "

@@ -15,11 +15,12 @@ from alohakit.data.hdf5 import EpisodeFile, read_episode, write_episode
 from alohakit.data.video import grid_shape, tile
 from alohakit.robot import STATE_NAMES
 from alohakit.scripted import scripted_episode
+from alohakit.sim import SimSpec
 
 
 @pytest.fixture(scope="module")
 def episode_path(tmp_path_factory):
-    episode, info = scripted_episode("transfer_cube", 0, cameras=("top", "angle"), height=48, width=64)
+    episode, info = scripted_episode(SimSpec("transfer_cube", cameras=("top", "angle"), height=48, width=64), 0)
     assert info["success"]
     path = tmp_path_factory.mktemp("view") / "episode_0.hdf5"
     write_episode(path, episode)
@@ -53,6 +54,24 @@ def test_replay_needs_the_object_pose(episode_path, tmp_path, capsys):
     write_episode(tmp_path / "no_pose.hdf5", episode)
     assert main(["replay", str(tmp_path / "no_pose.hdf5")]) == 2
     assert "has no '/observations/env_state'" in capsys.readouterr().err
+
+
+def test_replay_refuses_an_episode_of_the_real_robot(episode_path, tmp_path, capsys):
+    episode = dataclasses.replace(read_episode(episode_path), sim=False)
+    write_episode(tmp_path / "real.hdf5", episode)
+    assert main(["replay", str(tmp_path / "real.hdf5")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("alohakit replay: error: ") and "recorded on a real robot" in err
+    assert "only sim episodes replay" in err and len(err.strip().splitlines()) == 1
+
+
+def test_view_commands_report_a_broken_file_in_one_line(tmp_path, capsys):
+    (tmp_path / "broken.hdf5").write_bytes(b"not hdf5")
+    for verb, extra in (("replay", []), ("video", ["-o", str(tmp_path / "v.mp4")]),
+                        ("plot", ["-o", str(tmp_path / "p.png")])):
+        assert main([verb, str(tmp_path / "broken.hdf5"), *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"alohakit {verb}: error: ") and len(err.strip().splitlines()) == 1, err
 
 
 def test_video_tiles_all_cameras_at_the_recording_fps(episode_path, tmp_path, capsys):

@@ -1,7 +1,8 @@
 """Success statistics of rollouts: the figures the paper reports and the results JSON.
 
 Success rate with its 95 % Wilson interval, the success of each stage (the paper's
-Table 1 columns), mean return and the policy's latency per step.
+Table 1 columns, which the task registry ``alohakit.sim.suite`` lists as each task's
+milestones), mean return and the policy's latency per step.
 """
 
 from __future__ import annotations
@@ -15,15 +16,8 @@ from typing import Any
 
 import numpy as np
 
-#: The paper's Table 1 columns as the lowest reward stage that counts for each
-#: (REFERENCE section 1, "Rewards"). Transfer Cube: 1 right gripper touches the cube,
-#: 2 lifted, 4 handed over. Insertion: 2 both objects grasped and lifted, 3 peg touches
-#: socket, 4 peg touches the pin.
-TABLE1_STAGES: dict[str, tuple[tuple[str, int], ...]] = {
-    "transfer_cube": (("Touched", 1), ("Lifted", 2), ("Transfer", 4)),
-    "insertion": (("Grasp", 2), ("Contact", 3), ("Insert", 4)),
-}
-MAX_REWARD = 4
+from alohakit.robot import MAX_REWARD
+
 #: Two-sided 95 % normal quantile.
 Z_95 = 1.959963984540054
 
@@ -34,8 +28,8 @@ class Rollout:
 
     Attributes:
         seed: the env's reset seed (sets the object pose in the sim).
-        max_reward: highest reward stage reached (0..4).
-        success: ``max_reward == 4`` in the sim; the operator's verdict on the robot.
+        max_reward: highest reward stage reached (0..MAX_REWARD).
+        success: ``max_reward == MAX_REWARD`` in the sim; the operator's verdict on the robot.
         episode_return: sum of the per-step rewards.
         steps: steps executed.
         latencies_s: (steps,) wall time of each ``policy.select_action`` call.
@@ -89,11 +83,15 @@ def summarize(task: str, rollouts: Sequence[Rollout]) -> dict[str, Any]:
     Returns:
         A dict with ``episodes``, ``successes``, ``success_rate``, ``success_ci95``
         (Wilson, [low, high]), ``stages`` (Table 1 column -> fraction of rollouts that
-        reached it), ``reward_reached`` (stage 1..4 -> fraction), ``mean_return``,
+        reached it), ``reward_reached`` (stage 1..MAX_REWARD -> fraction), ``mean_return``,
         ``latency_ms`` (``mean`` and ``p99`` over all steps of all rollouts, and ``max``).
     """
     if not rollouts:
         raise ValueError("summarize needs at least one rollout")
+    # The registry imports MuJoCo; only a summary needs it, not the readers of Rollout.
+    from alohakit.sim.suite import SUITE
+
+    info = SUITE.get(task)
     n = len(rollouts)
     max_rewards = np.array([r.max_reward for r in rollouts])
     successes = int(sum(r.success for r in rollouts))
@@ -104,10 +102,9 @@ def summarize(task: str, rollouts: Sequence[Rollout]) -> dict[str, Any]:
         "successes": successes,
         "success_rate": successes / n,
         "success_ci95": [low, high],
-        "stages": {name: float(np.mean(max_rewards >= stage)) for name, stage in TABLE1_STAGES.get(task, ())},
+        "stages": {name: float(np.mean(max_rewards >= stage)) for name, stage in (info.milestones if info else ())},
         "reward_reached": (
-            {str(s): float(np.mean(max_rewards >= s)) for s in range(1, MAX_REWARD + 1)}
-            if task in TABLE1_STAGES else {}
+            {str(s): float(np.mean(max_rewards >= s)) for s in range(1, MAX_REWARD + 1)} if info else {}
         ),
         "mean_return": float(np.mean([r.episode_return for r in rollouts])),
         "latency_ms": {

@@ -7,20 +7,20 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from alohakit.robot import FOLLOWER_GRIPPER_POSITION, START_ARM_POSE, start_qpos
-from alohakit.sim import ENV_IDS, make_env
+from alohakit.robot import FOLLOWER_GRIPPER_POSITION, MAX_REWARD, START_ARM_POSE, start_qpos
+from alohakit.sim import ENV_IDS, SIM_CAMERAS, TASK_NAMES, FieldError, SimSpec, make_env, task_info
 
 
-@pytest.fixture(scope="module", params=["transfer_cube", "insertion"])
+@pytest.fixture(scope="module", params=TASK_NAMES)
 def joint_env(request):
-    env = make_env(request.param, cameras=())
+    env = make_env(SimSpec(request.param, cameras=()))
     yield env
     env.close()
 
 
-@pytest.fixture(scope="module", params=["transfer_cube", "insertion"])
+@pytest.fixture(scope="module", params=TASK_NAMES)
 def mocap_env(request):
-    env = make_env(request.param, control="mocap", cameras=())
+    env = make_env(SimSpec(request.param, cameras=()), control="mocap")
     yield env
     env.close()
 
@@ -31,12 +31,13 @@ def test_reset_observation_layout(joint_env):
     assert obs["qpos"].shape == (14,) and obs["qpos"].dtype == np.float64
     assert obs["qvel"].shape == (14,)
     assert obs["images"] == {}
-    assert obs["env_state"].shape == ({"transfer_cube": 7, "insertion": 14}[joint_env.task_name],)
+    n_objects = len(task_info(joint_env.task_name).task_class.objects)
+    assert obs["env_state"].shape == (7 * n_objects,)
     # Start pose; the gripper entry is the normalized start finger position.
     np.testing.assert_allclose(obs["qpos"], start_qpos(), atol=1e-12)
     np.testing.assert_array_equal(obs["qvel"], 0.0)
     assert info == {"is_success": False, "max_reward": 0, "reward": 0}
-    assert joint_env.max_reward == 4 and joint_env.dt == 0.02 and joint_env.cameras == ()
+    assert joint_env.max_reward == MAX_REWARD and joint_env.dt == 0.02 and joint_env.cameras == ()
     assert obs in joint_env.observation_space
 
 
@@ -69,7 +70,7 @@ def test_gripper_velocity_is_normalized(joint_env):
 
 
 def test_truncation_after_episode_len():
-    env = make_env("transfer_cube", cameras=(), episode_len=5)
+    env = make_env(SimSpec("transfer_cube", cameras=(), episode_len=5))
     obs, _ = env.reset(seed=0)
     flags = [env.step(obs["qpos"])[2:4] for _ in range(5)]
     assert flags == [(False, False)] * 4 + [(False, True)]
@@ -77,7 +78,7 @@ def test_truncation_after_episode_len():
 
 
 def test_step_before_reset_is_refused():
-    env = make_env("transfer_cube", cameras=())
+    env = make_env(SimSpec("transfer_cube", cameras=()))
     with pytest.raises(RuntimeError, match="reset"):
         env.step(start_qpos())
     env.close()
@@ -92,12 +93,44 @@ def test_bad_actions_and_arguments(joint_env, mocap_env):
     mocap_env.reset(seed=0)
     with pytest.raises(ValueError, match="16 finite"):
         mocap_env.step(np.zeros(14))
-    with pytest.raises(ValueError, match="unknown sim task"):
-        make_env("stack_cubes")
     with pytest.raises(ValueError, match="unknown control"):
-        make_env("insertion", control="torque")
-    with pytest.raises(ValueError, match="unknown camera"):
-        make_env("insertion", cameras=("cam_high",))
+        make_env(SimSpec("insertion", cameras=()), control="torque")
+    with pytest.raises(ValueError, match="takes a SimSpec"):
+        make_env("insertion")
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"task": "stack_cubes"}, "^task names no sim task: 'stack_cubes'; valid: transfer_cube, insertion$"),
+    ({"cameras": ("cam_high",)}, "^cameras names unknown camera\\(s\\) cam_high; valid: left_pillar, "),
+    ({"cameras": "top"}, "^cameras must be a sequence of names"),
+    ({"cameras": ("top", "top")}, "^cameras must be distinct"),
+    ({"height": 0}, "^height must be at least 1 pixel, got 0$"),
+    ({"width": 2.5}, "^width must be a whole number of pixels"),
+    ({"render": "pretty"}, "^render names no render mode: 'pretty'; valid: "),
+    ({"episode_len": 0}, "^episode_len must be at least 1 step, got 0$"),
+])
+def test_sim_spec_names_the_bad_field(fields, message):
+    with pytest.raises(FieldError, match=message) as error:
+        SimSpec(**{"task": "insertion", **fields})
+    assert error.value.field == next(iter(fields))
+
+
+def test_sim_spec_defaults_come_from_the_registry_and_survive_pickling():
+    import pickle
+
+    for task in TASK_NAMES:
+        spec = SimSpec(task)
+        assert spec.episode_len == task_info(task).episode_len
+        assert pickle.loads(pickle.dumps(spec)) == spec == SimSpec.from_dict(spec.to_dict())
+
+
+@pytest.mark.parametrize("control", ["joint", "mocap"])
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_sim_cameras_are_the_cameras_of_every_model(task, control):
+    from alohakit.sim.scene import load_model
+
+    model = load_model(task, control)
+    assert tuple(model.camera(i).name for i in range(model.ncam)) == SIM_CAMERAS
 
 
 def test_same_seed_same_episode_bit_for_bit(joint_env):
@@ -148,6 +181,10 @@ def test_mocap_control_moves_the_gripper(mocap_env):
 def test_start_arm_pose_is_the_shared_constant(mocap_env):
     obs, _ = mocap_env.reset(seed=0)
     np.testing.assert_allclose(obs["qpos"][:6], START_ARM_POSE, atol=1e-12)
+
+
+def test_registered_ids_cover_the_suite():
+    assert sorted(ENV_IDS.values()) == sorted((task, control) for task in TASK_NAMES for control in ("joint", "mocap"))
 
 
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))

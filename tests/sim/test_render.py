@@ -5,13 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from alohakit.sim import make_env
-
-ALL_CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist")
+from alohakit.sim import SIM_CAMERAS, SimSpec, make_env
+from alohakit.sim.render import CameraRenderer
 
 
 def test_camera_subset_and_resolution():
-    env = make_env("insertion", cameras=("angle", "left_wrist"), height=36, width=52)
+    env = make_env(SimSpec("insertion", cameras=("angle", "left_wrist"), height=36, width=52))
     obs, _ = env.reset(seed=0)
     assert list(obs["images"]) == ["angle", "left_wrist"]
     for image in obs["images"].values():
@@ -24,22 +23,22 @@ def test_camera_subset_and_resolution():
 
 
 def test_every_camera_renders_a_scene():
-    env = make_env("transfer_cube", cameras=ALL_CAMERAS, height=24, width=32)
+    env = make_env(SimSpec("transfer_cube", cameras=SIM_CAMERAS, height=24, width=32))
     obs, _ = env.reset(seed=0)
-    for cam in ALL_CAMERAS:
+    for cam in SIM_CAMERAS:
         assert obs["images"][cam].std() > 1.0, cam  # not a blank frame
     env.close()
 
 
 def test_larger_than_default_buffer():
-    env = make_env("transfer_cube", cameras=("top",), height=720, width=960)
+    env = make_env(SimSpec("transfer_cube", cameras=("top",), height=720, width=960))
     obs, _ = env.reset(seed=0)
     assert obs["images"]["top"].shape == (720, 960, 3)
     env.close()
 
 
 def test_images_follow_the_state_and_are_deterministic():
-    env = make_env("transfer_cube", cameras=("top",), height=48, width=64)
+    env = make_env(SimSpec("transfer_cube", cameras=("top",), height=48, width=64))
     a = env.reset(seed=0)[0]["images"]["top"]
     b = env.reset(seed=0)[0]["images"]["top"]
     c = env.reset(seed=1)[0]["images"]["top"]  # the cube elsewhere
@@ -49,8 +48,8 @@ def test_images_follow_the_state_and_are_deterministic():
 
 
 def test_fast_and_stock_settings():
-    fast = make_env("transfer_cube", cameras=("top",), height=96, width=128, render="fast")
-    stock = make_env("transfer_cube", cameras=("top",), height=96, width=128, render="stock")
+    fast = make_env(SimSpec("transfer_cube", cameras=("top",), height=96, width=128, render="fast"))
+    stock = make_env(SimSpec("transfer_cube", cameras=("top",), height=96, width=128, render="stock"))
     assert fast.model.vis.quality.offsamples == 0 and fast.model.vis.quality.shadowsize == 0
     assert stock.model.vis.quality.offsamples == 4 and stock.model.vis.quality.shadowsize == 4096
     f, s = fast.reset(seed=0)[0]["images"]["top"], stock.reset(seed=0)[0]["images"]["top"]
@@ -60,8 +59,8 @@ def test_fast_and_stock_settings():
     assert 0.0 < (diff > 10).mean() < 0.5
     fast.close()
     stock.close()
-    with pytest.raises(ValueError, match="render setting"):
-        make_env("transfer_cube", render="pretty")
+    with pytest.raises(ValueError, match="unknown render mode"):
+        CameraRenderer(fast.model, ("top",), 8, 8, "pretty")
 
 
 def test_clear_error_when_no_gl_backend_works(monkeypatch):
@@ -70,7 +69,7 @@ def test_clear_error_when_no_gl_backend_works(monkeypatch):
     monkeypatch.setattr(render, "_working_backend", None)
     monkeypatch.setattr(render, "_backend_candidates", lambda: ("no_such_backend",))
     with pytest.raises(RuntimeError, match="no_such_backend.*libosmesa6.*cameras=\\(\\)"):
-        make_env("transfer_cube", cameras=("top",), height=8, width=8)
+        make_env(SimSpec("transfer_cube", cameras=("top",), height=8, width=8))
 
 
 def test_backend_choice_follows_mujoco_gl(monkeypatch):

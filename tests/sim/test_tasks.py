@@ -1,5 +1,6 @@
 """Reward stages (from contact sets and from constructed physical states) and object
-randomization of both sim tasks (REFERENCE section 1)."""
+randomization of the sim tasks (the stages and ranges of tonyzhaozh/act ``sim_env.py`` and
+``utils.py``)."""
 
 from __future__ import annotations
 
@@ -9,13 +10,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from alohakit.sim import make_env
+from alohakit.sim import TASK_NAMES, SimSpec, make_env, task_info
 from alohakit.sim.tasks import CUBE_RANGE, PEG_RANGE, SOCKET_RANGE
 
 
-@pytest.fixture(scope="module", params=["transfer_cube", "insertion"])
+@pytest.fixture(scope="module", params=TASK_NAMES)
 def env(request):
-    env = make_env(request.param, cameras=())
+    env = make_env(SimSpec(request.param, cameras=()))
     yield env
     env.close()
 
@@ -45,7 +46,7 @@ def _between_fingers(env, arm):
 
 
 def test_transfer_cube_stage_truth_table():
-    env = make_env("transfer_cube", cameras=())
+    env = make_env(SimSpec("transfer_cube", cameras=()))
     cube, table = _geom(env, "red_box"), _geom(env, "table")
     left = _geom(env, "vx300s_left/10_left_gripper_finger")
     right = _geom(env, "vx300s_right/10_right_gripper_finger")
@@ -67,7 +68,7 @@ def test_transfer_cube_stage_truth_table():
 
 
 def test_insertion_stage_truth_table():
-    env = make_env("insertion", cameras=())
+    env = make_env(SimSpec("insertion", cameras=()))
     g = {n: _geom(env, n) for n in ("red_peg", "pin", "socket-2", "table")}
     left = _geom(env, "vx300s_left/10_left_gripper_finger")
     right = _geom(env, "vx300s_right/10_right_gripper_finger")
@@ -96,7 +97,7 @@ def test_insertion_stage_truth_table():
 
 
 def test_transfer_cube_stages_from_constructed_states():
-    env = make_env("transfer_cube", cameras=())
+    env = make_env(SimSpec("transfer_cube", cameras=()))
     quat = [1.0, 0, 0, 0]
     # Resting on the table, away from both grippers.
     assert _stage_at(env, [0.1, 0.5, 0.02, *quat]) == 0
@@ -109,7 +110,7 @@ def test_transfer_cube_stages_from_constructed_states():
 
 
 def test_insertion_stages_from_constructed_states():
-    env = make_env("insertion", cameras=())
+    env = make_env(SimSpec("insertion", cameras=()))
     quat = [1.0, 0, 0, 0]
     peg_on_table, socket_on_table = [0.15, 0.5, 0.01, *quat], [-0.15, 0.5, 0.022, *quat]
     assert _stage_at(env, [*peg_on_table, *socket_on_table]) == 0
@@ -126,11 +127,17 @@ def test_insertion_stages_from_constructed_states():
     env.close()
 
 
-@pytest.mark.parametrize(
-    "task, ranges", [("transfer_cube", [CUBE_RANGE]), ("insertion", [PEG_RANGE, SOCKET_RANGE])]
-)
-def test_object_randomization_ranges(task, ranges):
-    env = make_env(task, cameras=())
+def test_object_ranges_are_the_public_ones():
+    # tonyzhaozh/act utils.py: sample_box_pose and sample_insertion_pose.
+    assert [(o.low, o.high) for o in task_info("transfer_cube").task_class.objects] == [CUBE_RANGE]
+    assert [(o.low, o.high) for o in task_info("insertion").task_class.objects] == [PEG_RANGE, SOCKET_RANGE]
+    assert CUBE_RANGE == ((0.0, 0.4, 0.05), (0.2, 0.6, 0.05))
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_object_randomization_ranges(task):
+    ranges = [(obj.low, obj.high) for obj in task_info(task).task_class.objects]
+    env = make_env(SimSpec(task, cameras=()))
     poses = np.stack([env.reset(seed=s)[0]["env_state"] for s in range(300)])  # (300, 7k)
     for k, (low, high) in enumerate(ranges):
         xyz, quat = poses[:, 7 * k : 7 * k + 3], poses[:, 7 * k + 3 : 7 * k + 7]

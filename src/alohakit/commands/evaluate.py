@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from alohakit.evaluate import DEFAULT_EVAL_SEED
-from alohakit.metrics import TABLE1_STAGES
+from alohakit.sim.suite import TASK_NAMES as TABLE1_STAGES  # the sim tasks; to be renamed at its uses
 
 DEFAULT_VIDEO_SIZE = (240, 320)
 

@@ -9,11 +9,10 @@ controllers (the gripper's is large by design: the commanded range exceeds the r
 from __future__ import annotations
 
 import argparse
-import sys
 
 import numpy as np
 
-from alohakit.data.hdf5 import EpisodeFile, EpisodeFormatError
+from alohakit.data.hdf5 import EpisodeFile
 from alohakit.data.video import episode_fps
 from alohakit.robot import ARM_JOINTS, STATE_DIM, STATE_NAMES
 
@@ -55,12 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        with EpisodeFile(args.episode) as ef:
-            fig = plot_joints(ef.qpos, ef.action, episode_fps(ef), title=str(ef.path.name))
-    except EpisodeFormatError as e:
-        print(f"plot: {e}", file=sys.stderr)
-        return 2
+    with EpisodeFile(args.episode) as ef:
+        fig = plot_joints(ef.qpos, ef.action, episode_fps(ef), title=str(ef.path.name))
     fig.savefig(args.output, dpi=args.dpi)
     print(f"{args.output}: qpos and action of {STATE_DIM} dimensions")
     return 0

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
-from alohakit.data.hdf5 import EpisodeFile, EpisodeFormatError
+from alohakit.data.hdf5 import EpisodeFile
 from alohakit.data.video import episode_fps, grid_shape, write_episode_video
 
 
@@ -17,14 +16,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        with EpisodeFile(args.episode) as ef:
-            n = write_episode_video(ef, args.output, args.fps)
-            rows, cols = grid_shape(len(ef.cameras))
-            fps = args.fps or episode_fps(ef)
-            cams = ", ".join(ef.cameras)
-    except (EpisodeFormatError, ValueError) as e:
-        print(f"video: {e}", file=sys.stderr)
-        return 2
+    with EpisodeFile(args.episode) as ef:
+        n = write_episode_video(ef, args.output, args.fps)
+        rows, cols = grid_shape(len(ef.cameras))
+        fps = args.fps or episode_fps(ef)
+        cams = ", ".join(ef.cameras)
     print(f"{args.output}: {n} frames at {fps:g} fps, cameras {cams} in a {rows}x{cols} grid")
     return 0

@@ -10,10 +10,11 @@ from __future__ import annotations
 import gymnasium as gym
 
 from alohakit.sim.env import AlohaSimEnv
-from alohakit.sim.spec import SIM_CAMERAS, SimSpec
+from alohakit.sim.spec import SIM_CAMERAS, FieldError, SimSpec
 from alohakit.sim.suite import SUITE, TASK_NAMES, task_info
 
-__all__ = ["AlohaSimEnv", "make_env", "ENV_IDS", "SIM_CAMERAS", "SimSpec", "SUITE", "TASK_NAMES", "task_info"]
+__all__ = ["AlohaSimEnv", "make_env", "ENV_IDS", "FieldError", "SIM_CAMERAS", "SimSpec", "SUITE", "TASK_NAMES",
+           "task_info"]
 
 
 #: The env factory of the contract (docs/ARCHITECTURE.md, "Env"): the constructor itself,
@@ -28,7 +29,6 @@ ENV_IDS = {
     "alohakit/TransferCubeEE-v0": ("transfer_cube", "mocap"),
     "alohakit/InsertionEE-v0": ("insertion", "mocap"),
 }
-
 
 
 def _make_registered(task: str, control: str, **spec_fields) -> AlohaSimEnv:

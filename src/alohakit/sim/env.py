@@ -2,7 +2,8 @@
 evaluated env) and mocap end-effector control (for the scripted demonstrations).
 
 Contract: docs/ARCHITECTURE.md, "Env". Physics: 50 Hz control, 10 substeps of MuJoCo's
-default 0.002 s (REFERENCE section 1).
+default 0.002 s (DT = 0.02 in tonyzhaozh/act ``constants.py`` and gym-aloha's
+``gym_aloha/constants.py``).
 """
 
 from __future__ import annotations
@@ -46,7 +47,8 @@ class _Robot:
         self.arm_qpos = np.array([qadr(n) for n in arm_joints])
         self.arm_dof = np.array([dadr(n) for n in arm_joints])
         self.finger_qpos = np.array([qadr(n) for n in fingers])
-        # The observed gripper is each arm's "left_finger" (REFERENCE section 1).
+        # The observed gripper is each arm's "left_finger", the first finger joint that
+        # tonyzhaozh/act ``sim_env.py`` (get_qpos) reads.
         self.gripper_qpos = self.finger_qpos[[0, 2]]
         self.gripper_dof = np.array([dadr(fingers[0]), dadr(fingers[2])])
         joint_to_actuator = {

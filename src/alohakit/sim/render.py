@@ -1,9 +1,8 @@
 """Headless offscreen rendering of named cameras, with the model's stock look or fast settings.
 
-REFERENCE section 1 measured one 480x640 'top' frame at 82-90 ms with the stock settings
-(shadow map 4096, 4x multisampling, shadows and reflections) and 16 ms without them on our
-CPU renderer, so "fast" turns exactly those off and nothing else (same lights, same
-materials, same cameras).
+On a CPU renderer most of a frame's time goes to the stock settings' shadow map (4096),
+4x multisampling, shadows and reflections (the README has the timings), so "fast" turns
+exactly those off and nothing else (same lights, same materials, same cameras).
 """
 
 from __future__ import annotations
@@ -74,8 +73,8 @@ class CameraRenderer:
             physics is untouched).
         cameras: camera names, each one of the model's cameras.
         height, width: image size in pixels.
-        settings: "stock" (the model's look) or "fast" (no shadows, reflections or
-            multisampling).
+        mode: a name of RENDER_MODES: "stock" (the model's look) or "fast" (no shadows,
+            reflections or multisampling).
     """
 
     def __init__(
@@ -84,12 +83,10 @@ class CameraRenderer:
         cameras: tuple[str, ...],
         height: int,
         width: int,
-        settings: str = "fast",
+        mode: str = "fast",
     ) -> None:
-        if settings not in RENDER_MODES:
-            raise ValueError(
-                f"unknown render setting {settings!r}; valid: {', '.join(RENDER_MODES)}"
-            )
+        if mode not in RENDER_MODES:
+            raise ValueError(f"unknown render mode {mode!r}; valid: {', '.join(RENDER_MODES)}")
         if height < 1 or width < 1:
             raise ValueError(f"image size must be positive, got height={height} width={width}")
         names = [model.camera(i).name for i in range(model.ncam)]
@@ -102,14 +99,14 @@ class CameraRenderer:
         # The offscreen framebuffer must hold the requested image.
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-        if settings == "fast":
+        if mode == "fast":
             model.vis.quality.offsamples = 0
             model.vis.quality.shadowsize = 0
         self._gl = create_gl_context(model.vis.global_.offwidth, model.vis.global_.offheight)
         self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
         self._scene = mujoco.MjvScene(model, maxgeom=2000)
-        if settings == "fast":
+        if mode == "fast":
             self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
             self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         self._option = mujoco.MjvOption()

@@ -2,9 +2,9 @@
 
 The joint-control model is compiled exactly as shipped, so that it is the standard ViperX
 model users compare against. The mocap (end-effector) model, used only to generate the
-scripted demonstrations, gets the physics fixes below at load time (REFERENCE section 1,
-"Known break on current MuJoCo"); its joint trajectory is then replayed in the unmodified
-joint model, and that replay is what gets recorded.
+scripted demonstrations, gets the physics fix below at load time (without it the public
+scripted policy fails on current MuJoCo); its joint trajectory is then replayed in the
+unmodified joint model, and that replay is what gets recorded.
 """
 
 from __future__ import annotations
@@ -14,26 +14,23 @@ import mujoco
 from alohakit.sim.assets import model_path
 from alohakit.sim.suite import CONTROLS, task_info
 
-# Weld impedance of the two mocap-to-gripper welds (the one physics fix; REFERENCE section
-# 1). Why: MuJoCo solves all constraints together, and a constraint with impedance d is
-# regularized by (1 - d) / d times its effective inverse mass, so when constraints conflict
-# the softer one gives way. gym-aloha ships the welds at d = 0.25 ("0.25 0.25 0.001"), about
-# 30x softer than the joints' frictionloss rows (default d = 0.9..0.95), and every arm joint
-# has a large frictionloss (30-60 N m). Dragging the arm through those friction rows, the
-# weld loses: measured on transfer-cube seed 13 before the grasp, the right gripper trailed
-# its target by up to 38 mm and 40 degrees (median 29 degrees), so it came down on the cube
-# with one finger and knocked it away (7/30 successes, REFERENCE section 1). The 0.9..0.95
-# of REFERENCE's trial still left up to 19 degrees on the right wrist: 166/200 transfer and
-# 151/200 insertion successes after the replay (public waypoint timing). At d = 0.99 the
-# weld dominates the friction rows: under 2 mm and 7 degrees at worst, median 0.5 degrees,
-# and 200/200 seeded episodes of each task succeed after the joint-space replay
-# (benchmarks/bench_scripted_success.py). Only the mocap model gets this; the joint-space
-# model, whose replay is recorded, stays as shipped.
+# Weld impedance of the two mocap-to-gripper welds (the one physics fix). MuJoCo solves all
+# constraints together and regularizes one of impedance d by (1 - d) / d times its effective
+# inverse mass (MuJoCo docs, Computation, "Soft constraints"), so where constraints conflict
+# the softer one gives way. gym-aloha ships the welds at d = 0.25 (solimp "0.25 0.25 0.001"
+# in gym_aloha/assets/bimanual_viperx_end_effector_*.xml), about 30x softer than the
+# frictionloss rows of the arm joints (default d = 0.9..0.95), and every arm joint has a
+# large frictionloss (30-60 N m). Dragged through those rows, the weld loses: the gripper
+# trails its target in position and angle, comes down on the cube with one finger and
+# knocks it away. At d = 0.99 the weld dominates the friction rows and the scripted
+# episodes succeed after the joint-space replay (the README has the success rates;
+# benchmarks/bench_scripted_success.py measures them). Only the mocap model gets this; the
+# joint-space model, whose replay is recorded, stays as shipped.
 MOCAP_WELD_SOLIMP = (0.99, 0.99, 0.001, 0.5, 2.0)
 
 
 def load_spec(task: str, control: str) -> mujoco.MjSpec:
-    """The MjSpec of ``task`` under ``control`` ("joint" | "mocap"), fixes applied."""
+    """The MjSpec of ``task`` under ``control`` ("joint" | "mocap"), the mocap fix applied."""
     if control not in CONTROLS:
         raise ValueError(f"unknown control {control!r}; valid controls: {', '.join(CONTROLS)}")
     spec = mujoco.MjSpec.from_file(str(model_path(task_info(task).model_files[control])))

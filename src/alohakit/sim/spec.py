@@ -16,6 +16,31 @@ from alohakit.sim.suite import TASK_NAMES, task_info
 SIM_CAMERAS = ("left_pillar", "right_pillar", "top", "angle", "front_close", "left_wrist", "right_wrist")
 
 
+class FieldError(ValueError):
+    """A setting that is wrong, with the name of the field it came from, so that a command
+    can name its own option instead (``f"--{e.field} {e.reason}"``).
+
+    Attributes:
+        field: the field's name, as in the dataclass ("cameras", "episode_len", ...).
+        reason: what is wrong, phrased to follow the name ("must be at least 1, got 0").
+    """
+
+    def __init__(self, field: str, reason: str) -> None:
+        super().__init__(f"{field} {reason}")
+        self.field, self.reason = field, reason
+
+    def renamed(self, name: str) -> ValueError:
+        """The same error under another name, e.g. the command-line option's."""
+        return ValueError(f"{name} {self.reason}")
+
+
+def _check_count(field: str, value: Any, unit: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise FieldError(field, f"must be a whole number of {unit}, got {value!r}")
+    if value < 1:
+        raise FieldError(field, f"must be at least 1 {unit[:-1]}, got {value}")
+
+
 @dataclass(frozen=True)
 class SimSpec:
     """A sim env's task and rendering.
@@ -28,6 +53,9 @@ class SimSpec:
         render: "fast" (no shadows, reflections or multisampling) or "stock".
         episode_len: steps after which an episode is truncated; None takes the task's
             length from the registry.
+
+    Raises:
+        FieldError: (a ValueError) naming the field that is wrong and the valid values.
     """
 
     task: str
@@ -38,24 +66,16 @@ class SimSpec:
     episode_len: int | None = None
 
     def __post_init__(self) -> None:
-        info = task_info(self.task)  # ValueError naming the valid tasks
-        if isinstance(self.cameras, str):
-            raise ValueError(f"cameras must be a sequence of names, e.g. ('top',), got the string {self.cameras!r}")
-        object.__setattr__(self, "cameras", tuple(self.cameras))
-        unknown = [c for c in self.cameras if c not in SIM_CAMERAS]
-        if unknown:
-            raise ValueError(f"unknown sim camera(s) {', '.join(unknown)}; valid: {', '.join(SIM_CAMERAS)}")
-        if len(set(self.cameras)) != len(self.cameras):
-            raise ValueError(f"cameras must be distinct, got {', '.join(self.cameras)}")
+        if self.task not in TASK_NAMES:
+            raise FieldError("task", f"names no sim task: {self.task!r}; valid: {', '.join(TASK_NAMES)}")
+        object.__setattr__(self, "cameras", _checked_cameras(self.cameras))
         if self.render not in RENDER_MODES:
-            raise ValueError(f"unknown render mode {self.render!r}; valid: {', '.join(RENDER_MODES)}")
-        for name in ("height", "width"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"image {name} must be at least 1 pixel, got {getattr(self, name)}")
+            raise FieldError("render", f"names no render mode: {self.render!r}; valid: {', '.join(RENDER_MODES)}")
+        _check_count("height", self.height, "pixels")
+        _check_count("width", self.width, "pixels")
         if self.episode_len is None:
-            object.__setattr__(self, "episode_len", info.episode_len)
-        elif self.episode_len < 1:
-            raise ValueError(f"episode length must be at least 1 step, got {self.episode_len}")
+            object.__setattr__(self, "episode_len", task_info(self.task).episode_len)
+        _check_count("episode_len", self.episode_len, "steps")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -67,4 +87,18 @@ class SimSpec:
         return cls(**{**d, "cameras": tuple(d.get("cameras", ()))})
 
 
-__all__ = ["SIM_CAMERAS", "SimSpec", "TASK_NAMES"]
+def _checked_cameras(cameras: Any) -> tuple[str, ...]:
+    # A bare string would otherwise pass as a sequence of one-letter names.
+    if isinstance(cameras, str):
+        raise FieldError("cameras", f"must be a sequence of names, e.g. ('top',), got the string {cameras!r}")
+    cameras = tuple(cameras)
+    unknown = [c for c in cameras if c not in SIM_CAMERAS]
+    if unknown:
+        raise FieldError("cameras", f"names unknown camera(s) {', '.join(map(str, unknown))}; "
+                                    f"valid: {', '.join(SIM_CAMERAS)}")
+    if len(set(cameras)) != len(cameras):
+        raise FieldError("cameras", f"must be distinct, got {', '.join(cameras)}")
+    return cameras
+
+
+__all__ = ["FieldError", "SIM_CAMERAS", "SimSpec", "TASK_NAMES"]

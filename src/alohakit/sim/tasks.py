@@ -1,5 +1,6 @@
 """The two simulated tasks: object randomization, env_state and the four reward stages
-(REFERENCE section 1, "Object randomization" and "Rewards").
+(the ranges of tonyzhaozh/act ``utils.py``, sample_box_pose and sample_insertion_pose; the
+stages of its ``sim_env.py``, get_reward, which gym-aloha's ``gym_aloha/tasks/sim.py`` copies).
 
 A task is bound to a compiled model (it resolves its bodies and geoms by name once) and
 reads or writes only the objects' free joints; the robot is the env's business.
@@ -18,8 +19,7 @@ PEG_RANGE = ((0.1, 0.4, 0.05), (0.2, 0.6, 0.05))
 SOCKET_RANGE = ((-0.2, 0.4, 0.05), (-0.1, 0.6, 0.05))
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
 
-# Finger geoms the reward looks at (REFERENCE section 1 and the public reward code: one
-# finger per gripper is checked).
+# Finger geoms the reward looks at: one finger per gripper, as in ``sim_env.py``'s get_reward.
 _LEFT_FINGER = "vx300s_left/10_left_gripper_finger"
 _RIGHT_FINGER = "vx300s_right/10_right_gripper_finger"
 _SOCKET_WALLS = ("socket-1", "socket-2", "socket-3", "socket-4")
@@ -116,7 +116,7 @@ class TransferCube(Task):
         right = self._touch(pairs, self._cube, self._right)
         left = self._touch(pairs, self._cube, self._left)
         on_table = self._touch(pairs, self._cube, (self._table,))
-        # Later stages override earlier ones (REFERENCE section 1).
+        # Later stages override earlier ones, in get_reward's order.
         reward = 0
         if right:
             reward = 1
@@ -161,5 +161,3 @@ class Insertion(Task):
             reward = 4
         return reward
 
-
-TASK_CLASSES = {cls.name: cls for cls in (TransferCube, Insertion)}

@@ -88,7 +88,7 @@ def _wp(t: int, xyz, quat, gripper: float) -> Waypoint:
 
 
 # Orientations in the mocap frame, where identity holds the gripper level and pointing at
-# the other arm (REFERENCE section 1, timings of the public scripted policies).
+# the other arm (as in tonyzhaozh/act ``scripted_policy.py``).
 _LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 _RIGHT_PICK = quat_mul(_LEVEL, quat_from_axis_angle([0, 1, 0], -60))  # tilted 60 deg down
 _LEFT_PICK = quat_mul(_LEVEL, quat_from_axis_angle([0, 1, 0], 60))
@@ -118,12 +118,11 @@ def transfer_cube_waypoints(object_pose: np.ndarray, start: np.ndarray) -> tuple
         _wp(90, cube + [0, 0, 0.08], _RIGHT_PICK, 1),  # above the cube
         _wp(130, cube + [0, 0, -0.015], _RIGHT_PICK, 1),  # down around it
         _wp(170, cube + [0, 0, -0.015], _RIGHT_PICK, 0),  # close
-        # Lift to the meeting point over 70 steps. The public script takes 50 (t = 170..220);
-        # the joint-space replay's position servos (frictionloss up to 60 N m against kp
-        # 800-1600) then trail the mocap arm by up to 2 cm, the cube shifts in the fingertip
-        # grasp and, in 2 of 3 replays, is pushed off by the left finger at the hand-over and
-        # falls, though the touch already scored stage 4. Measured on 30 seeds: cube held by
-        # the left gripper at the end of the replay in 11 with the public timing, 30 with this.
+        # Lift to the meeting point over 70 steps, not the public script's 50 (t = 170..220):
+        # at that pace the joint-space replay's position servos (frictionloss up to 60 N m
+        # against kp 800-1600) trail the mocap arm, the cube shifts in the fingertip grasp
+        # and the left finger often pushes it off at the hand-over, so it falls though the
+        # touch already scored stage 4 (the README has the counts).
         _wp(210, meet + [0.05, 0, 0], _RIGHT_PICK, 0),
         _wp(240, meet, _RIGHT_PICK, 0),
         _wp(310, meet, _RIGHT_PICK, 1),  # open: the left gripper holds it now

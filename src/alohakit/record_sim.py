@@ -6,12 +6,12 @@ episodes are numbered consecutively (``episode_0.hdf5``, ...) in seed order.
 ``manifest.json`` lists every attempt (seed, success, stage reached, file) and is rewritten
 atomically after each one; it is what a rerun resumes from.
 
-Crash safety (issue 2, part 5): a worker writes its episode to ``seed_<s>.hdf5.tmp``
-(itself written atomically), the main process renames it to ``episode_<i>.hdf5`` and only
-then records it in the manifest. An interruption therefore loses at most the attempts in
-flight; their ``*.tmp`` files are removed on exit and on the next start. Should the process
-die between the rename and the manifest update, the next run redoes that seed, which
-rewrites the same file.
+Crash safety: a worker writes its episode to ``seed_<s>.hdf5.tmp`` (itself written
+atomically), the main process renames it to ``episode_<i>.hdf5`` and only then records it
+in the manifest. An interruption therefore loses at most the attempts in flight; their
+``*.tmp`` files are removed on exit and on the next start. Should the process die between
+the rename and the manifest update, the next run redoes that seed, which rewrites the same
+file.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ import os
 import platform
 import signal
 from collections import deque
-from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -35,11 +35,10 @@ from tqdm import tqdm
 from alohakit import __version__
 from alohakit.data.episode import Episode
 from alohakit.data.hdf5 import COMPRESSIONS, DEFAULT_COMPRESSION, write_episode
+from alohakit.sim.spec import FieldError, SimSpec
 
 logger = logging.getLogger(__name__)
 
-TASKS = ("transfer_cube", "insertion")
-RENDER_MODES = ("fast", "stock")
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = 1
 
@@ -53,77 +52,62 @@ class RecordConfig:
     must match when a rerun resumes a folder.
 
     Attributes:
-        task: "transfer_cube" or "insertion".
+        sim: the task, cameras (at least one), image size, render mode and episode length.
         episodes: number of episodes the folder should hold when done.
-        cameras: cameras rendered and stored each step.
-        height: image height in pixels.
-        width: image width in pixels.
-        render: "fast" (no shadows, reflections or multisampling) or "stock".
         seed: seed of the folder's first attempt; attempt i uses seed + i.
         keep_failed: keep episodes that did not reach the final stage.
         compression: HDF5 filter for the images ("none", "lzf", "gzip").
-        episode_len: steps per episode (400 in the paper's sim datasets).
         max_attempts: give up after this many attempts in one run (None: 4 per episode
             still needed, plus 10), so a broken setup cannot loop forever.
+
+    Raises:
+        FieldError: (a ValueError) naming the field, which record-sim's options share.
     """
 
-    task: str
+    sim: SimSpec
     episodes: int
-    cameras: tuple[str, ...] = ("top",)
-    height: int = 480
-    width: int = 640
-    render: str = "fast"
     seed: int = 0
     keep_failed: bool = False
     compression: str = DEFAULT_COMPRESSION
-    episode_len: int = 400
     max_attempts: int | None = None
 
     def __post_init__(self) -> None:
-        if self.task not in TASKS:
-            raise ValueError(f"RecordConfig.task must be one of {TASKS}, got {self.task!r}")
-        if self.render not in RENDER_MODES:
-            raise ValueError(f"RecordConfig.render must be one of {RENDER_MODES}, got {self.render!r}")
+        if not isinstance(self.sim, SimSpec):
+            raise FieldError("sim", f"must be a SimSpec, e.g. SimSpec('transfer_cube'), got {self.sim!r}")
+        if not self.sim.cameras:
+            raise FieldError("cameras", "must name at least one camera: an episode without images trains nothing")
         if self.compression not in COMPRESSIONS:
-            raise ValueError(f"RecordConfig.compression must be one of {COMPRESSIONS}, got {self.compression!r}")
-        for name in ("episodes", "height", "width", "episode_len"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"RecordConfig.{name} must be at least 1, got {getattr(self, name)}")
+            raise FieldError("compression", f"must be one of {', '.join(COMPRESSIONS)}, got {self.compression!r}")
+        if self.episodes < 1:
+            raise FieldError("episodes", f"must be at least 1, got {self.episodes}")
         if self.max_attempts is not None and self.max_attempts < 1:
-            raise ValueError(f"RecordConfig.max_attempts must be at least 1 or None, got {self.max_attempts}")
-        if not self.cameras or len(set(self.cameras)) != len(self.cameras):
-            raise ValueError(f"RecordConfig.cameras must be distinct names, at least one, got {self.cameras}")
-        object.__setattr__(self, "cameras", tuple(self.cameras))
+            raise FieldError("max_attempts", f"must be at least 1, got {self.max_attempts}")
 
     def settings(self) -> dict[str, Any]:
-        """The fields that define a folder's content (as stored in the manifest)."""
-        s = asdict(self)
-        del s["episodes"], s["max_attempts"]
-        s["cameras"] = list(self.cameras)
-        return s
+        """The fields that define a folder's content, as the manifest stores them (the
+        keys of the first manifests, so that their folders still resume)."""
+        sim = self.sim.to_dict()
+        return {
+            **{key: sim[key] for key in ("task", "cameras", "height", "width", "render")},
+            "seed": self.seed,
+            "keep_failed": self.keep_failed,
+            "compression": self.compression,
+            "episode_len": sim["episode_len"],
+        }
 
 
-def scripted_producer(
-    seed: int, *, task: str, cameras: tuple[str, ...], height: int, width: int, render: str, episode_len: int
-) -> tuple[Episode, dict[str, Any]]:
-    """The paper's pipeline: mocap rollout of the scripted policy, then the joint-space
-    replay of its trajectory, which is what gets recorded (REFERENCE section 1)."""
+def scripted_producer(seed: int, *, spec: SimSpec) -> tuple[Episode, dict[str, Any]]:
+    """The paper's pipeline (Section 5): mocap rollout of the scripted policy, then the
+    joint-space replay of its trajectory, which is what gets recorded (as tonyzhaozh/act
+    ``record_sim_episodes.py`` does)."""
     from alohakit.scripted import scripted_episode  # imports MuJoCo: only in the workers
 
-    return scripted_episode(task, seed, cameras=cameras, height=height, width=width, render=render, episode_len=episode_len)
+    return scripted_episode(spec, seed)
 
 
-def default_producer(config: RecordConfig) -> Producer:
-    """``scripted_producer`` bound to ``config`` (picklable, for spawned workers)."""
-    return functools.partial(
-        scripted_producer,
-        task=config.task,
-        cameras=config.cameras,
-        height=config.height,
-        width=config.width,
-        render=config.render,
-        episode_len=config.episode_len,
-    )
+def default_producer(spec: SimSpec) -> Producer:
+    """``scripted_producer`` bound to ``spec`` (picklable, for spawned workers)."""
+    return functools.partial(scripted_producer, spec=spec)
 
 
 @dataclass(frozen=True)
@@ -176,72 +160,92 @@ def record(
         ValueError: ``out_dir`` holds a different recording, or episodes without a manifest.
         RuntimeError: ``max_attempts`` reached before enough episodes succeeded.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    produce = default_producer(config) if produce is None else produce
     workers = (os.cpu_count() or 1) if workers is None else workers
     if workers < 1:
-        raise ValueError(f"workers must be at least 1, got {workers}")
+        raise FieldError("workers", f"must be at least 1, got {workers}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     manifest = _open_manifest(out, config)
     _remove_temp_files(out)
-    kept = manifest["kept"]
-    needed = config.episodes - kept
+    needed = config.episodes - manifest["kept"]
     if needed <= 0:
         return manifest
-    first_seed = config.seed + manifest["attempts"]
-    max_attempts = 4 * needed + 10 if config.max_attempts is None else config.max_attempts
-    seeds = iter(range(first_seed, first_seed + max_attempts))
-    args = (str(out), config.task, config.keep_failed, config.compression)
+    first = config.seed + manifest["attempts"]
+    budget = 4 * needed + 10 if config.max_attempts is None else config.max_attempts
+    attempt = functools.partial(_attempt, produce or default_producer(config.sim), out_dir=str(out),
+                                task=config.sim.task, keep_failed=config.keep_failed,
+                                compression=config.compression)
+    seeds = iter(range(first, first + budget))
 
-    pool = None
-    if workers > 1:
-        # spawn: a forked child would inherit the parent's state, and an OpenGL context
-        # does not survive fork.
-        pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_worker_init)
-    bar = tqdm(total=config.episodes, initial=kept, unit="episode", desc=f"record {config.task}", disable=not progress)
+    def missing() -> int:  # episodes still to keep, read as the run goes
+        return config.episodes - manifest["kept"]
+
+    results = _serial(attempt, seeds) if workers == 1 else _parallel(attempt, seeds, workers, missing)
     try:
-        bar.set_postfix(successes=f"{manifest['successes']}/{manifest['attempts']}")
-        pending: deque = deque()
-        while kept < config.episodes:
+        _keep_results(out, manifest, results, config, progress)
+    finally:
+        results.close()  # stops the pool: attempts past the last one needed, or in flight at Ctrl-C
+        _remove_temp_files(out)
+    if missing() > 0:
+        raise RuntimeError(_too_few_message(out, config, manifest, budget))
+    return manifest
+
+
+def _serial(attempt: Callable[..., _Attempt], seeds: Iterator[int]) -> Iterator[_Attempt]:
+    for seed in seeds:
+        yield attempt(seed=seed)
+
+
+def _parallel(attempt: Callable[..., _Attempt], seeds: Iterator[int], workers: int,
+              missing: Callable[[], int]) -> Iterator[_Attempt]:
+    """The attempts in seed order, computed ahead in ``workers`` processes: the files are
+    those of a serial run."""
+    # spawn: a forked child would inherit the parent's state, and an OpenGL context does
+    # not survive fork.
+    pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_worker_init)
+    pending: deque = deque()
+    try:
+        while True:
             # Keep every worker busy (a queue of up to two attempts each, fewer near the
-            # end, where attempts past the last needed are wasted); results are consumed
-            # strictly in seed order, so the files are those of a serial run.
-            window = min(2 * workers, max(workers, config.episodes - kept))
-            while pool is not None and len(pending) < window and (seed := next(seeds, None)) is not None:
-                pending.append(pool.apply_async(_attempt, (produce, seed, *args)))
-            if pool is not None:
-                if not pending:
-                    break
-                result = pending.popleft().get()
-            else:
-                seed = next(seeds, None)
-                if seed is None:
-                    break
-                result = _attempt(produce, seed, *args)
+            # end, where attempts past the last needed are wasted).
+            window = min(2 * workers, max(workers, missing()))
+            while len(pending) < window and (seed := next(seeds, None)) is not None:
+                pending.append(pool.apply_async(attempt, kwds={"seed": seed}))
+            if not pending:
+                return
+            yield pending.popleft().get()
+    finally:
+        pool.terminate()
+        pool.join()
+
+
+def _keep_results(out: Path, manifest: dict[str, Any], results: Iterator[_Attempt], config: RecordConfig,
+                  progress: bool) -> None:
+    """Renames each kept attempt into place and records it, until the folder is full."""
+    bar = tqdm(total=config.episodes, initial=manifest["kept"], unit="episode", desc=f"record {config.sim.task}",
+               disable=not progress)
+    with bar:
+        bar.set_postfix(successes=f"{manifest['successes']}/{manifest['attempts']}")
+        for result in results:
+            name = None
             if result.tmp_path is not None:
-                name = f"episode_{kept}.hdf5"
+                name = f"episode_{manifest['kept']}.hdf5"
                 os.replace(result.tmp_path, out / name)
-                kept += 1
-            else:
-                name = None
             _add_attempt(manifest, result, name)
             _write_manifest(out, manifest)
             bar.set_postfix(successes=f"{manifest['successes']}/{manifest['attempts']}")
-            bar.update(kept - bar.n)
-    finally:
-        bar.close()
-        if pool is not None:
-            pool.terminate()  # attempts past the last one needed, or in flight at Ctrl-C
-            pool.join()
-        _remove_temp_files(out)
-    if kept < config.episodes:
-        raise RuntimeError(
-            f"{out}: only {kept} of {config.episodes} episodes after {max_attempts} attempts in this run "
-            f"({manifest['successes']} successes in {manifest['attempts']} attempts so far). The scripted policy "
-            "is failing on this setup: check the sim, or rerun with --max-attempts or --keep-failed "
-            "(the folder resumes where it stopped)"
-        )
-    return manifest
+            bar.update(manifest["kept"] - bar.n)
+            if manifest["kept"] >= config.episodes:
+                return
+
+
+def _too_few_message(out: Path, config: RecordConfig, manifest: dict[str, Any], budget: int) -> str:
+    return (
+        f"{out}: only {manifest['kept']} of {config.episodes} episodes after {budget} attempts in this run "
+        f"({manifest['successes']} successes in {manifest['attempts']} attempts so far). The scripted policy "
+        "is failing on this setup: check the sim, or rerun with --max-attempts or --keep-failed "
+        "(the folder resumes where it stopped)"
+    )
 
 
 # -- manifest -----------------------------------------------------------------------------
@@ -297,12 +301,22 @@ def _open_manifest(out: Path, config: RecordConfig) -> dict[str, Any]:
                 f"{out} holds episode files but no {MANIFEST}, so it was not made by record-sim and cannot "
                 "be resumed; record into an empty or new folder"
             )
-        # Written after the first attempt, so that settings the sim rejects (an unknown
-        # camera, say) do not pin the folder to them.
+        # Written after the first attempt, so that settings the sim rejects do not pin the
+        # folder to them.
         return _new_manifest(config)
     manifest = read_manifest(out)
     if manifest.get("format") != MANIFEST_FORMAT:
         raise ValueError(f"{path}: manifest format {manifest.get('format')!r} is not {MANIFEST_FORMAT}")
+    _check_same_recording(out, manifest, config)
+    if manifest["versions"] != _versions():
+        logger.warning(
+            "%s was recorded with %s; now running %s: new episodes may differ from a fresh recording",
+            out, manifest["versions"], _versions(),
+        )
+    return manifest
+
+
+def _check_same_recording(out: Path, manifest: dict[str, Any], config: RecordConfig) -> None:
     wanted = config.settings()
     differ = [f"{k}: folder has {manifest.get(k)!r}, asked for {v!r}" for k, v in wanted.items() if manifest.get(k) != v]
     if differ:
@@ -316,12 +330,6 @@ def _open_manifest(out: Path, config: RecordConfig) -> dict[str, Any]:
                 f"{out}: {MANIFEST} lists {entry['file']} (seed {entry['seed']}) but the file is missing; "
                 "restore it or record into a new folder"
             )
-    if manifest["versions"] != _versions():
-        logger.warning(
-            "%s was recorded with %s; now running %s: new episodes may differ from a fresh recording",
-            out, manifest["versions"], _versions(),
-        )
-    return manifest
 
 
 def _remove_temp_files(out: Path) -> None:

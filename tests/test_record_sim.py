@@ -4,6 +4,7 @@ last test, which records with the real scripted pipeline at a tiny image size.""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -17,7 +18,9 @@ import pytest
 
 from alohakit.data.episode import Episode
 from alohakit.data.hdf5 import EpisodeFile
-from alohakit.data.recorder import MANIFEST, RecordConfig, read_manifest, record
+from alohakit.cli import main
+from alohakit.record_sim import MANIFEST, RecordConfig, read_manifest, record
+from alohakit.sim import SimSpec
 
 
 def synthetic_producer(seed: int):
@@ -41,7 +44,15 @@ def failing_producer(seed: int):
     return synthetic_producer(seed)
 
 
-CONFIG = RecordConfig(task="transfer_cube", episodes=4, height=8, width=10, compression="lzf")
+SIM = SimSpec("transfer_cube", height=8, width=10)
+CONFIG = RecordConfig(SIM, episodes=4, compression="lzf")
+
+
+def changed(config: RecordConfig, **fields) -> RecordConfig:
+    """``config`` with some of its own or its SimSpec's fields replaced."""
+    sim = {k: v for k, v in fields.items() if k in SimSpec.__dataclass_fields__}
+    own = {k: v for k, v in fields.items() if k not in sim}
+    return dataclasses.replace(config, sim=dataclasses.replace(config.sim, **sim), **own)
 
 
 def folder_bytes(folder: Path) -> dict[str, bytes]:
@@ -69,7 +80,7 @@ def test_keeps_successes_numbered_in_seed_order(tmp_path):
 
 
 def test_keep_failed_keeps_every_attempt(tmp_path):
-    config = RecordConfig(task="insertion", episodes=3, height=8, width=10, keep_failed=True)
+    config = RecordConfig(SimSpec("insertion", height=8, width=10), episodes=3, keep_failed=True)
     manifest = record(tmp_path, config, workers=1, produce=synthetic_producer, progress=False)
     assert [e["file"] for e in manifest["seeds"]] == ["episode_0.hdf5", "episode_1.hdf5", "episode_2.hdf5"]
     with EpisodeFile(tmp_path / "episode_1.hdf5") as ef:
@@ -84,7 +95,7 @@ def test_parallel_equals_serial(tmp_path):
 
 def test_resume_neither_overwrites_nor_duplicates(tmp_path):
     record(tmp_path / "once", CONFIG, workers=1, produce=synthetic_producer, progress=False)
-    two = RecordConfig(**{**CONFIG.__dict__, "episodes": 2})
+    two = changed(CONFIG, episodes=2)
     record(tmp_path / "twice", two, workers=1, produce=synthetic_producer, progress=False)
     first = folder_bytes(tmp_path / "twice")
     stamps = {n: os.stat(tmp_path / "twice" / n).st_mtime_ns for n in first if n != MANIFEST}
@@ -103,10 +114,10 @@ def test_resume_neither_overwrites_nor_duplicates(tmp_path):
      ({"seed": 5}, "seed"), ({"compression": "gzip"}, "compression")],
 )
 def test_resume_refuses_a_different_recording(tmp_path, change, field):
-    record(tmp_path, RecordConfig(**{**CONFIG.__dict__, "episodes": 1}), workers=1, produce=synthetic_producer,
+    record(tmp_path, changed(CONFIG, episodes=1), workers=1, produce=synthetic_producer,
            progress=False)
     with pytest.raises(ValueError, match=f"holds a different recording \\({field}: folder has"):
-        record(tmp_path, RecordConfig(**{**CONFIG.__dict__, **change}), workers=1, produce=synthetic_producer,
+        record(tmp_path, changed(CONFIG, **change), workers=1, produce=synthetic_producer,
                progress=False)
 
 
@@ -118,7 +129,7 @@ def test_refuses_folder_of_foreign_episodes_and_missing_files(tmp_path):
     record(tmp_path / "b", CONFIG, workers=1, produce=synthetic_producer, progress=False)
     (tmp_path / "b" / "episode_1.hdf5").unlink()
     with pytest.raises(ValueError, match="lists episode_1.hdf5 \\(seed 2\\) but the file is missing"):
-        record(tmp_path / "b", RecordConfig(**{**CONFIG.__dict__, "episodes": 5}), workers=1,
+        record(tmp_path / "b", changed(CONFIG, episodes=5), workers=1,
                produce=synthetic_producer, progress=False)
 
 
@@ -137,33 +148,61 @@ def test_crash_leaves_a_consistent_folder_that_resumes(tmp_path, workers):
 
 
 def test_gives_up_after_max_attempts(tmp_path):
-    config = RecordConfig(**{**CONFIG.__dict__, "max_attempts": 3})
+    config = changed(CONFIG, max_attempts=3)
     with pytest.raises(RuntimeError, match="only 2 of 4 episodes after 3 attempts"):
         record(tmp_path, config, workers=1, produce=synthetic_producer, progress=False)
     assert read_manifest(tmp_path)["attempts"] == 3
 
 
-def test_config_validation():
-    with pytest.raises(ValueError, match="RecordConfig.task must be one of"):
-        RecordConfig(task="stack_blocks", episodes=1)
-    with pytest.raises(ValueError, match="RecordConfig.episodes must be at least 1"):
-        RecordConfig(task="insertion", episodes=0)
-    with pytest.raises(ValueError, match="RecordConfig.cameras"):
-        RecordConfig(task="insertion", episodes=1, cameras=("top", "top"))
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="^episodes must be at least 1, got 0$"):
+        RecordConfig(SIM, episodes=0)
+    with pytest.raises(ValueError, match="^cameras must name at least one camera"):
+        RecordConfig(SimSpec("insertion", cameras=()), episodes=1)
+    with pytest.raises(ValueError, match="^max_attempts must be at least 1"):
+        RecordConfig(SIM, episodes=1, max_attempts=0)
+    with pytest.raises(ValueError, match="^sim must be a SimSpec"):
+        RecordConfig("insertion", episodes=1)
+
+
+def test_manifest_settings_keep_their_keys():
+    """Folders recorded before SimSpec existed resume: the manifest's settings are unchanged."""
+    assert changed(CONFIG, cameras=("top", "angle")).settings() == {
+        "task": "transfer_cube", "cameras": ["top", "angle"], "height": 8, "width": 10, "render": "fast",
+        "seed": 0, "keep_failed": False, "compression": "lzf", "episode_len": 400,
+    }
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--cameras", "topp"], "--cameras names unknown camera(s) topp; valid: left_pillar, right_pillar, top, "),
+    (["--episodes", "0"], "--episodes must be at least 1, got 0"),
+    (["--height", "0"], "--height must be at least 1 pixel, got 0"),
+    (["--episode-len", "0"], "--episode-len must be at least 1 step, got 0"),
+    (["--workers", "0"], "--workers must be at least 1, got 0"),
+    (["--max-attempts", "0"], "--max-attempts must be at least 1, got 0"),
+])
+def test_record_sim_refuses_bad_options_before_creating_anything(tmp_path, capsys, options, message):
+    out = tmp_path / "out"
+    argv = ["record-sim", "--task", "transfer_cube", "--episodes", "1", "--out", str(out), *options]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"alohakit record-sim: error: {message}"), err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()
 
 
 CTRL_C_SCRIPT = """
 import sys, time
 sys.path.insert(0, {tests!r})
-from test_recorder import synthetic_producer
-from alohakit.data.recorder import RecordConfig, record
+from test_record_sim import synthetic_producer
+from alohakit.record_sim import RecordConfig, record
+from alohakit.sim import SimSpec
 
 def slow(seed):
     time.sleep(0.4)
     return synthetic_producer(seed)
 
 if __name__ == "__main__":
-    record(sys.argv[1], RecordConfig(task="transfer_cube", episodes=40, height=8, width=10), workers=2,
+    record(sys.argv[1], RecordConfig(SimSpec("transfer_cube", height=8, width=10), episodes=40), workers=2,
            produce=slow, progress=False)
 """
 
@@ -190,7 +229,7 @@ def test_ctrl_c_loses_only_the_episodes_in_flight(tmp_path):
 @pytest.mark.slow
 def test_records_with_the_real_scripted_pipeline(tmp_path):
     """Serial and in 2 spawned workers (each with its own GL context): the same bytes."""
-    config = RecordConfig(task="transfer_cube", episodes=1, height=48, width=64, max_attempts=2)
+    config = RecordConfig(SimSpec("transfer_cube", height=48, width=64), episodes=1, max_attempts=2)
     manifest = record(tmp_path / "serial", config, workers=1, progress=False)
     assert manifest["kept"] == 1 and manifest["seeds"][0]["success"]
     record(tmp_path / "parallel", config, workers=2, progress=False)
@@ -209,5 +248,14 @@ def test_settings_the_producer_rejects_do_not_pin_the_folder(tmp_path):
     with pytest.raises(ValueError, match="topp"):
         record(tmp_path, CONFIG, workers=1, produce=reject, progress=False)
     assert list(tmp_path.iterdir()) == []
-    record(tmp_path, RecordConfig(**{**CONFIG.__dict__, "height": 16}), workers=1, produce=synthetic_producer,
+    record(tmp_path, changed(CONFIG, height=16), workers=1, produce=synthetic_producer,
            progress=False)
+
+
+def test_cameras_help_lists_the_sim_cameras(capsys):
+    from alohakit.sim import SIM_CAMERAS
+
+    with pytest.raises(SystemExit):
+        main(["record-sim", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert f"comma-separated cameras to record: {', '.join(SIM_CAMERAS)}" in help_text
