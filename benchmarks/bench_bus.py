@@ -1,7 +1,7 @@
 """Bus time of one arm's per-cycle sync read, as the emulator reports it, and the round
 trip the host measures over the pty; plus the stock dynamixel-sdk path in the same process.
 
-One ALOHA arm is 9 motors (REFERENCE section 4). Each control cycle reads present current,
+One ALOHA arm is 9 motors (Interbotix vx300s.yaml / wx250s.yaml: seven joints, two shadows). Each control cycle reads present current,
 velocity and position of all of them in ONE sync read of addresses 126..135 and writes the
 goals of the 7 masters in one sync write. The emulator counts the bytes of each
 transaction at 10 bits per byte plus each reply's Return_Delay_Time (factory 250 = 500 us,

@@ -1,5 +1,5 @@
 """Teleop loop rate with four emulated arms on four pseudo-terminals and four synthetic
-640x480 camera streams (issue 3, "Measurements").
+640x480 camera streams.
 
 Each cycle does what recording does: read both followers (one sync read each), read both
 leaders, send both followers their clamped goals (one sync write each) and take the

@@ -34,7 +34,7 @@ def guarded_rig():
 
 @pytest.fixture
 def quick_ceremony(monkeypatch):
-    """Shorter ceremony moves than REFERENCE's 1.5 s / 0.5 s, to keep the tests short."""
+    """Shorter ceremony moves than the opening's 1.5 s / 0.5 s (START_MOVE_S, GRIPPER_MOVE_S), to keep the tests short."""
     monkeypatch.setattr(ceremony, "START_MOVE_S", 0.3)
     monkeypatch.setattr(ceremony, "GRIPPER_MOVE_S", 0.1)
     monkeypatch.setattr(ceremony, "REST_MOVE_S", 0.3)

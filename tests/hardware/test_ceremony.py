@@ -1,4 +1,4 @@
-"""The opening and closing ceremonies' exact register writes (REFERENCE section 4), on
+"""The opening and closing ceremonies' exact register writes (opening_ceremony in the original aloha's record_episodes.py), on
 four emulated arms on pseudo-terminals."""
 
 import numpy as np

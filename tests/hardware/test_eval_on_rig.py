@@ -1,5 +1,5 @@
 """`alohakit eval --rig`: a trained run rolled out on emulated followers through the same
-evaluation code as the sim (issue 3, part 7), videos included, the robot opened once."""
+evaluation code as the sim, videos included, the robot opened once."""
 
 import builtins
 import json

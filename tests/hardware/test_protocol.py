@@ -1,4 +1,4 @@
-"""Protocol 2.0 packets against the e-manual test vectors (REFERENCE section 4), a bitwise
+"""Protocol 2.0 packets against the e-manual's example packets (https://emanual.robotis.com/docs/en/dxl/protocol2/), a bitwise
 CRC, dynamixel-sdk's own CRC and stuffing, and round trips; register encoding."""
 
 from __future__ import annotations

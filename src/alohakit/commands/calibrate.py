@@ -7,9 +7,10 @@ With torque off, the operator puts every arm in its zero pose (all six arm joint
 0 rad: upper arm straight up, forearm level, wrist straight, as in the arm's kinematic
 drawing) and presses Enter: each joint's offset becomes the value that makes that pose
 read 0. Then for each gripper: open it fully (Enter), close it fully (Enter); the two
-joint angles become the gripper's joint calibration (REFERENCE section 1, "Gripper
-constants"), and the finger positions at open and close are typed in (measured with
-calipers; Enter keeps the file's value). Leaders keep a start-gesture threshold between
+joint angles become the gripper's joint calibration (the original aloha's
+aloha_scripts/constants.py, MASTER_GRIPPER_JOINT_OPEN and its kin), and the finger
+positions at open and close are typed in (measured with calipers; Enter keeps the file's
+value). Leaders keep a start-gesture threshold between
 the two. The gripper's joint limits are widened to hold both ends.
 """
 

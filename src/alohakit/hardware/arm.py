@@ -1,7 +1,9 @@
 """One arm over its motor bus: ticks <-> radians, state reads and goal writes.
 
 Only the master motor of each joint is addressed: a shadow motor has Secondary_ID set to
-its master and follows every write to it (REFERENCE section 4, "Arms"). One cycle costs
+its master and follows every write to it (Secondary ID, https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#secondary-shadow-id12;
+the shadows are the Interbotix motor configs' shoulder_shadow and elbow_shadow,
+interbotix_ros_manipulators .../interbotix_xsarm_control/config/vx300s.yaml and wx250s.yaml). One cycle costs
 one sync read (all seven joints' current, velocity and position at once for a follower,
 positions only for a leader, whose XL430 motors have no current sensor) and one sync
 write of the seven goals.
@@ -24,7 +26,7 @@ from alohakit.hardware.rig import JOINTS, ArmSpec
 log = logging.getLogger(__name__)
 
 TICKS_PER_TURN = 4096
-CENTER_TICK = 2048  # 0 rad (REFERENCE section 4)
+CENTER_TICK = 2048  # 0 rad: the middle of 0..4095 (https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#present-position132)
 RAD_PER_TICK = 2 * math.pi / TICKS_PER_TURN
 RAD_S_PER_VELOCITY_UNIT = 0.229 * 2 * math.pi / 60  # 0.229 rpm per unit
 MA_PER_CURRENT_UNIT = 2.69
@@ -107,8 +109,8 @@ class Arm:
         """Operating_Mode is EEPROM: the caller turns torque off first."""
         self.write(joints, "Operating_Mode", int(mode))
 
-    # The 14-d observation layout of one arm (REFERENCE sections 1 and 4): six joint
-    # angles, then the gripper as a normalized finger position (0 closed, 1 open).
+    # One arm's half of the 14-d observation (the original aloha's aloha_scripts/real_env.py,
+    # get_qpos; alohakit.robot): six joint angles, then the gripper as a normalized finger position (0 closed, 1 open).
 
     def gripper_normalized(self, gripper_angle: float) -> float:
         """Gripper joint angle -> normalized finger position. The finger position comes

@@ -1,9 +1,8 @@
-"""Cameras: each in its own capture thread, newest frame with its timestamp (issue 3
-part 5, REFERENCE section 4 "Recording").
+"""Cameras: each in its own capture thread, newest frame with its timestamp.
 
 A V4L2 camera streams 640x480 at 30-60 fps while the control loop runs at 50 Hz, so the
 loop takes whatever frame is newest instead of waiting for one: the camera never slows the
-loop (a frequent complaint about the original: 12-30 Hz instead of 50). A camera that
+loop (the original records below its control rate when the cameras lag). A camera that
 stops delivering is reported as stale by ``CameraGroup.read`` instead of its last frame
 being repeated forever. ``SyntheticCamera`` produces moving test frames at a set rate in
 the same kind of thread, for tests, benchmarks and emulated rigs.
@@ -191,7 +190,8 @@ class CameraGroup:
     Args:
         cameras: the capture threads (not yet started).
         stale_after_s: ``read`` raises StaleCameraError when a camera's newest frame is
-            older than this (REFERENCE section 4: a camera must not silently repeat).
+            older than this (the original's ImageRecorder, aloha_scripts/robot_utils.py,
+            hands back its last image however old it is).
         height, width: ``read`` resizes frames of another size to this.
     """
 

@@ -1,7 +1,7 @@
-"""The 50 Hz deadline timer and its live statistics.
+"""The deadline timer at robot.FPS and its live statistics.
 
-The original teleoperation sleeps DT after the work, so every cycle lasts DT plus the work
-and the loop runs below 50 Hz (REFERENCE section 4). Here cycle n is scheduled at
+The original sleeps DT after the work (the original aloha's aloha_scripts/real_env.py,
+RealEnv.step), so every cycle lasts DT plus the work and the loop runs below its rate. Here cycle n is scheduled at
 ``start + n * period``: the work's duration does not shift later cycles. A cycle that
 starts after its slot is a missed deadline; one that is more than a whole period late
 gives up the slots it missed (counted too) instead of bursting to catch up.

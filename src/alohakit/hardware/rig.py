@@ -1,4 +1,5 @@
-"""Rig files: one TOML file per physical ALOHA build (REFERENCE section 4).
+"""Rig files: one TOML file per physical ALOHA build (what the original aloha keeps in
+aloha_scripts/constants.py and the Interbotix motor configs vx300s.yaml / wx250s.yaml).
 
 A rig names its arms (role leader or follower, side left or right), the serial port and
 baud rate of each arm's motor chain, every joint's motor IDs (the master first, then its
@@ -33,7 +34,7 @@ JOINTS = (*ARM_JOINTS, "gripper")
 #: Motor models the rig may name: those with a control table (hardware/dynamixel/registers.py).
 MOTOR_MODELS = tuple(CONTROL_TABLES)
 BAUDRATES = tuple(BAUD_RATES.values())
-#: Bus_Watchdog counts in units of 20 ms, 1..127 (REFERENCE section 4).
+#: Bus_Watchdog counts in units of 20 ms, 1..127 (https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#bus-watchdog98).
 WATCHDOG_UNIT_MS = 20
 #: The synthetic camera source (hardware/cameras.py) instead of a V4L2 device path.
 SYNTHETIC_CAMERA = "synthetic"
@@ -121,7 +122,8 @@ class SafetyConfig:
 
     Attributes:
         max_step_deg: each arm joint goal is kept within this of the present position
-            (LeRobot's ALOHA default is 5 degrees, REFERENCE section 4); 0 turns it off.
+            (LeRobot's ALOHA default ``max_relative_target`` is 5 degrees, lerobot's
+            AlohaRobotConfig); 0 turns it off.
         gripper_max_step_deg: the same for the gripper joint, which moves faster.
         gripper_current_limit: follower gripper Current_Limit (units of 2.69 mA); about
             200 avoids the overload shutdowns that only a reboot clears.
@@ -270,7 +272,7 @@ def _arm(f: _Fields, name: str) -> ArmSpec:
         raise gf.error("gesture_closed_below", f"must lie between joint_close and joint_open, "
                        f"got {gesture}")
     if role == "follower":
-        for j in joints:  # effort is recorded from Present_Current (REFERENCE section 4)
+        for j in joints:  # effort is recorded from Present_Current (https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#present-current126)
             if "Present_Current" not in CONTROL_TABLES[j.model]:
                 raise jf.error(f"{j.name}.model", f"{j.model} has no current sensor; a follower "
                                f"needs current-sensing motors (XM430-W350, XM540-W270)")

@@ -1,5 +1,5 @@
-"""Safety on every command sent to a follower (issue 3 part 8, REFERENCE section 4
-"Safety gaps seen in existing stacks").
+"""Safety on every command sent to a follower (the step limit is LeRobot's
+``max_relative_target``; the watchdog the motors' Bus_Watchdog).
 
 ``GoalClamp`` keeps each goal inside the joint limits and within a maximum step of the
 present position, and counts what it changed (nothing is changed silently: the teleop
@@ -130,7 +130,7 @@ class GuardedArm:
         now = time.perf_counter()
         if self._armed and now - self._last_command_s > self.safety.watchdog_ms / 1e3:
             # The host went quiet for longer than the watchdog: the motors have stopped
-            # and refuse goals until it is cleared (REFERENCE section 4). Sync writes get
+            # and refuse goals until it is cleared (https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#bus-watchdog98). Sync writes get
             # no reply, so without this the goals would be dropped silently.
             log.warning("%s: %.0f ms since the last command (watchdog %d ms); re-arming",
                         self.name, (now - self._last_command_s) * 1e3, self.safety.watchdog_ms)

@@ -2,7 +2,7 @@
 
 The host side of the bus talks through dynamixel-sdk (``hardware/dynamixel/bus.py``); this module is
 the independent implementation that the emulator serves and that tests check against the
-e-manual's test vectors (REFERENCE section 4, "Dynamixel Protocol 2.0").
+e-manual's example packets (https://emanual.robotis.com/docs/en/dxl/protocol2/, and https://emanual.robotis.com/docs/en/dxl/crc/ for the CRC).
 
 Packet layout::
 
@@ -29,7 +29,7 @@ _STUFF_PATTERN = b"\xff\xff\xfd"
 
 
 class Instruction(enum.IntEnum):
-    """Instruction bytes used by alohakit (REFERENCE section 4)."""
+    """Instruction bytes used by alohakit (https://emanual.robotis.com/docs/en/dxl/protocol2/#instruction)."""
 
     PING = 0x01
     READ = 0x02
@@ -70,7 +70,7 @@ _CRC_TABLE = _crc_table()
 
 
 def crc16(data: bytes) -> int:
-    """Protocol 2.0 CRC-16 of ``data`` (REFERENCE section 4)."""
+    """Protocol 2.0 CRC-16 of ``data`` (https://emanual.robotis.com/docs/en/dxl/crc/)."""
     crc = 0
     for byte in data:
         crc = ((crc << 8) ^ _CRC_TABLE[((crc >> 8) ^ byte) & 0xFF]) & 0xFFFF

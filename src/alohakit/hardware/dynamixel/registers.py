@@ -1,8 +1,9 @@
 """Control tables of the Dynamixel X series motors used in ALOHA, as data.
 
-Addresses and sizes from the ROBOTIS e-manual (REFERENCE section 4, "XM430 control table").
-Names follow REFERENCE section 4 (``Max_Position``, ``Input_Voltage``: the e-manual's
-``Max_Position_Limit``, ``Present_Input_Voltage``). XM430-W350 and XM540-W270 share one
+Addresses and sizes from the ROBOTIS e-manual's control tables (https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/,
+https://emanual.robotis.com/docs/en/dxl/x/xm540-w270/, https://emanual.robotis.com/docs/en/dxl/x/xl430-w250/, https://emanual.robotis.com/docs/en/dxl/x/xc430-w150/).
+Names follow DynamixelSDK's and LeRobot's spelling (``Max_Position``, ``Input_Voltage``:
+the e-manual's ``Max_Position_Limit``, ``Present_Input_Voltage``). XM430-W350 and XM540-W270 share one
 table; XL430-W250 and XC430-W150 have no current sensing, so they lack Current_Limit and
 Goal_Current, and address 126 is Present_Load (0.1 % units) instead of Present_Current.
 Addresses 0..63 are EEPROM: the motor refuses writes there while torque is on.
@@ -77,7 +78,7 @@ def _table(extra: dict[str, tuple[int, int]]) -> dict[str, tuple[int, int]]:
 XM_TABLE = _table(_CURRENT_SENSING)  # XM430-W350, XM540-W270
 XL_TABLE = _table(_NO_CURRENT_SENSING)  # XL430-W250, XC430-W150
 
-#: Model number -> model name (REFERENCE section 4).
+#: Model number -> model name (each model's e-manual page, "Model Number" at address 0).
 MODEL_NAMES: dict[int, str] = {
     1020: "XM430-W350",
     1060: "XL430-W250",
@@ -92,6 +93,9 @@ CONTROL_TABLES: dict[str, dict[str, tuple[int, int]]] = {
     "XC430-W150": XL_TABLE,
 }
 
+#: The signed measurements, which the host only reads.
+_MEASURED = ("Present_PWM", "Present_Current", "Present_Load", "Present_Velocity", "Present_Position",
+             "Velocity_Trajectory", "Position_Trajectory")
 #: Registers holding two's-complement values (e-manual ranges reach below zero).
 SIGNED = frozenset(
     {
@@ -101,13 +105,7 @@ SIGNED = frozenset(
         "Goal_Current",
         "Goal_Velocity",
         "Goal_Position",  # negative in extended and current-based position modes
-        "Present_PWM",
-        "Present_Current",
-        "Present_Load",
-        "Present_Velocity",
-        "Present_Position",
-        "Velocity_Trajectory",
-        "Position_Trajectory",
+        *_MEASURED,
     }
 )
 #: Registers the host cannot write (status and measurements).
@@ -120,13 +118,7 @@ READ_ONLY = frozenset(
         "Realtime_Tick",
         "Moving",
         "Moving_Status",
-        "Present_PWM",
-        "Present_Current",
-        "Present_Load",
-        "Present_Velocity",
-        "Present_Position",
-        "Velocity_Trajectory",
-        "Position_Trajectory",
+        *_MEASURED,
         "Input_Voltage",
         "Present_Temperature",
     }

@@ -1,8 +1,8 @@
 """One emulated Dynamixel X series motor: its control table bytes and its physics.
 
-The behaviour is documented in ``hardware/emulation/chain.py``, which serves a chain of these on
+The behaviour is documented in the package docstring (``hardware/emulation/__init__.py``), which serves a chain of these on
 a pseudo-terminal; this module holds no I/O. Factory values and limits are the e-manual's
-(REFERENCE section 4 for the addresses and units).
+(addresses and units: the control tables, e.g. https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/).
 """
 
 from __future__ import annotations

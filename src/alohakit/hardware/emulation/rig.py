@@ -1,6 +1,5 @@
 """An emulated rig: one motor-chain emulator per arm on its own pseudo-terminal, and a
-puppeteer that moves the emulated leader arms the way an operator would (issue 3 part
-11), so teleop, record and eval --rig run without a robot.
+puppeteer that moves the emulated leader arms the way an operator would, so teleop, record and eval --rig run without a robot.
 
 The puppeteer watches the leaders' torque registers to follow the ceremony
 (hardware/session/ceremony.py): while the leader grippers are released and the arms still held,
@@ -57,7 +56,7 @@ def scripted_trajectory(amplitude: float = 0.25, period_s: float = 4.0) -> Traje
 
 
 def recorded_trajectory(actions: np.ndarray) -> Trajectory:
-    """Play a recorded (T, 14) action array at 50 Hz, holding its last step."""
+    """Play a recorded (T, 14) action array at robot.FPS, holding its last step."""
 
     def at(t: float) -> np.ndarray:
         return actions[min(int(t / DT), len(actions) - 1)]

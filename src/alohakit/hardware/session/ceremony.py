@@ -1,5 +1,5 @@
-"""The opening and closing of a teleoperation session (REFERENCE section 4, "Opening
-ceremony"; issue 3 part 3).
+"""The opening and closing of a teleoperation session (opening_ceremony in the original
+aloha's aloha_scripts/record_episodes.py, github.com/tonyzhaozh/aloha).
 
 Opening: reboot the follower grippers (clears an overload shutdown), set the operating
 modes and the follower gripper current limit (EEPROM, so with torque off), torque on with
@@ -24,7 +24,7 @@ from alohakit.robot import ARM_JOINTS, FPS, START_ARM_POSE
 
 log = logging.getLogger(__name__)
 
-START_MOVE_S = 1.5  # REFERENCE section 4
+START_MOVE_S = 1.5  # the original opening_ceremony's move_time
 GRIPPER_MOVE_S = 0.5
 REST_MOVE_S = 2.0
 SETTLE_S = 1.0  # at most this long after a move for clamped goals to arrive

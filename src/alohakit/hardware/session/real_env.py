@@ -1,11 +1,10 @@
-"""The real robot behind the sim env's interface (issue 3 part 7, docs/ARCHITECTURE.md
-"Env"), so ``alohakit eval --rig FILE`` runs a policy through the same rollout code as in
+"""The real robot behind the sim env's interface (docs/ARCHITECTURE.md "Env"), so ``alohakit eval --rig FILE`` runs a policy through the same rollout code as in
 the sim.
 
 The env owns the two followers and the cameras. ``reset`` runs the followers' opening
 (first time) or moves them back to the start pose, opens the grippers and arms the
-watchdog; ``step`` sends the action through the safety clamps, waits for the next 50 Hz
-slot of its deadline timer (hardware/loop.py) and returns the observation. Every motor
+watchdog; ``step`` sends the action through the safety clamps, waits for the next slot
+(robot.FPS) of its deadline timer (hardware/loop.py) and returns the observation. Every motor
 error, stale camera or Ctrl-C inside ``reset``/``step`` holds the followers and raises
 SafeStop saying what happened.
 """
@@ -73,7 +72,7 @@ class RealEnv:
                 "effort": np.concatenate(effort), "images": images, "env_state": np.zeros(0)}
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        """Bring the followers to the start pose with open grippers and start the 50 Hz
+        """Bring the followers to the start pose with open grippers and start the robot.FPS
         timer. ``seed`` and ``options`` are accepted for the interface and unused: the
         real scene is set by hand."""
         with stop_safely(self.followers):

@@ -1,8 +1,8 @@
-"""Leader-to-follower teleoperation at 50 Hz (issue 3 part 4, REFERENCE section 4).
+"""Leader-to-follower teleoperation at robot.FPS.
 
 Each cycle reads both followers (the observation), reads both leaders (the action: six
-joint angles one to one and the gripper as a normalized leader joint angle, REFERENCE
-section 4 "Recording"), and sends the followers the leader joints plus the gripper mapped
+joint angles one to one and the gripper as a normalized leader joint angle, as
+get_action in the original aloha's aloha_scripts/record_episodes.py), and sends the followers the leader joints plus the gripper mapped
 through the two calibrations, every goal through the safety clamps. The deadline loop
 (hardware/loop.py) schedules each cycle from the start time.
 """
@@ -18,7 +18,7 @@ import numpy as np
 from alohakit.hardware.loop import DeadlineLoop, LoopSummary
 from alohakit.hardware.rig import ArmSpec
 from alohakit.hardware.safety import ClampCounts, GuardedArm
-from alohakit.robot import leader_to_follower_gripper_joint
+from alohakit.robot import FPS, leader_to_follower_gripper_joint
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +88,7 @@ class Teleop:
 def run_teleop(teleop: Teleop, cycles: int | None = None,
                on_sample: Callable[[int, TeleopSample], bool | None] | None = None,
                on_second: Callable[[LoopSummary], None] | None = None) -> LoopSummary:
-    """Run the teleop loop at 50 Hz on the deadline timer.
+    """Run the teleop loop at robot.FPS on the deadline timer.
 
     Args:
         teleop: the arms.
@@ -105,6 +105,6 @@ def run_teleop(teleop: Teleop, cycles: int | None = None,
         sample = teleop.step()
         if on_sample is not None and on_sample(n, sample):
             loop.stop()
-        if on_second is not None and n and n % 50 == 0:
+        if on_second is not None and n and n % FPS == 0:
             on_second(loop.stats.summary(last=51))
     return loop.stats.summary()
