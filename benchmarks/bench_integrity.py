@@ -7,9 +7,10 @@ random byte flips, fixed seed) and runs ``alohakit check`` on each and, with --r
 
     clear     a non-zero exit whose last stderr line names the copy, no traceback
     traceback a Python traceback on stderr
-    silent    a zero exit although the copy's numbers (read with plain h5py, no checks)
-              differ from the original's
-    harmless  a zero exit and the copy's numbers are those of the original
+    silent    a zero exit although numbers the command reads (read with plain h5py, no
+              checks) differ from the original's: every dataset for check; the
+              attributes, qpos, action and env_state for replay, which reads no image
+    harmless  a zero exit and the numbers the command reads are those of the original
 
     python benchmarks/bench_integrity.py [--episode EP.hdf5] [--copies 30] [--replay]
 """
@@ -52,18 +53,23 @@ def raw_numbers(path: Path) -> dict | None:
     return out
 
 
-def same(a: dict | None, b: dict) -> bool:
-    return a is not None and a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+def same(a: dict | None, b: dict, keys=None) -> bool:
+    if a is None or a.keys() != b.keys():
+        return False
+    return all(np.array_equal(a[k], b[k]) for k in a if keys is None or k.startswith("@") or k in keys)
 
 
-def classify(cmd: list[str], path: Path, original: dict) -> str:
+REPLAY_READS = ("observations/qpos", "action", "observations/env_state")
+
+
+def classify(cmd: list[str], path: Path, original: dict, keys=None) -> str:
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     if "Traceback" in proc.stderr:
         return "traceback"
     if proc.returncode not in (0, 1) or (proc.returncode == 1 and "error" in proc.stderr + proc.stdout):
         text = (proc.stderr + proc.stdout).strip()
         return "clear" if str(path) in text and "\n" not in proc.stderr.strip() else "unclear"
-    return "harmless" if same(raw_numbers(path), original) else "silent"
+    return "harmless" if same(raw_numbers(path), original, keys) else "silent"
 
 
 def main() -> None:
@@ -88,7 +94,7 @@ def main() -> None:
         path.write_bytes(data)
         counts["check"][classify(["alohakit", "check", str(folder), "--no-progress"], path, original)] += 1
         if args.replay:
-            counts["replay"][classify(["alohakit", "replay", str(path)], path, original)] += 1
+            counts["replay"][classify(["alohakit", "replay", str(path)], path, original, REPLAY_READS)] += 1
     print(f"{args.copies} damaged copies of {episode} ({episode.stat().st_size / 1e6:.1f} MB):")
     for verb, c in counts.items():
         if c:
