@@ -103,15 +103,19 @@ def masked_l1(pred: torch.Tensor, target: torch.Tensor, is_pad: torch.Tensor) ->
     return torch.where(is_pad[..., None], 0.0, (pred.float() - target).abs()).mean()
 
 
-def convmlp_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
-                 cfg: ConvMLPConfig) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """L1 between the k predicted actions and batch["action"][:, :k] (its chunk may be longer)."""
+def chunk_l1_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
+                  cfg: Any) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """L1 between the k = cfg.chunk_size predicted actions and batch["action"][:, :k] (the
+    batch's chunk may be longer); logs "l1", "loss". BC-ConvMLP's loss, and VINN's for choosing k."""
     k = cfg.chunk_size
     if batch["action"].shape[1] < k:
-        raise ValueError(f"ConvMLP chunk_size {k} needs batches with at least {k} actions, got "
+        raise ValueError(f"chunk_size {k} needs batches with at least {k} actions, got "
                          f"{batch['action'].shape[1]}")
     l1 = masked_l1(out["action"], batch["action"][:, :k], batch["is_pad"][:, :k])
     return l1, {"l1": l1.detach(), "loss": l1.detach()}
+
+
+convmlp_loss = chunk_l1_loss  # the trainer's `<name>_loss`
 
 
 class ConvMLPPolicy(ChunkPolicy):
