@@ -1,11 +1,11 @@
-"""ACT speed on this CPU: training step and batch-1 control step, ours vs LeRobot (issue 4, part 8).
+"""ACT speed on this CPU: training step and batch-1 control step, ours vs LeRobot.
 
 Cases (each in its own subprocess, so peak memory is per case):
-  paper-1cam fp32 / bf16   the paper preset, one 480x640 camera (the targets: train step
-                           <= 2.0 s, control step <= 65 ms; LeRobot 0.4.4: 6.1 s, 195 ms)
+  paper-1cam fp32 / bf16   the paper preset, one 480x640 camera (the targets are printed
+                           at the end)
   paper-4cam fp32 / bf16   the paper preset with 4 cameras (the real rig)
-  paper1dec-1cam fp32/bf16 the paper preset with 1 decoder layer: LeRobot's default model,
-                           the one its 6.1 s / 195 ms figures are for
+  paper1dec-1cam fp32/bf16 the paper preset with 1 decoder layer: LeRobot's default model
+                           (LEROBOT_REFERENCE holds its figures)
   cpu fp32 / bf16          the cpu preset (one 120x160 camera)
 
 A training step is forward + loss + backward + fused AdamW step at batch 8 on a prepared
@@ -58,7 +58,8 @@ from alohakit.policies.config import ACTConfig, make_config
 
 FOUR_CAMERAS = ("cam_high", "cam_low", "cam_left_wrist", "cam_right_wrist")
 # name -> (preset, overrides, precision); "paper1dec" is LeRobot's default architecture (the
-# paper's Table with 1 decoder layer, REFERENCE section 3), which its published figures use.
+# paper's table with 1 decoder layer: lerobot/policies/act/configuration_act.py,
+# n_decoder_layers = 1).
 CASES = {
     "paper-1cam-fp32": ("paper", {}, "fp32"),
     "paper-1cam-bf16": ("paper", {}, "bf16"),
@@ -69,8 +70,9 @@ CASES = {
     "cpu-fp32": ("cpu", {}, "fp32"),
     "cpu-bf16": ("cpu", {}, "bf16"),
 }
-# LeRobot 0.4.4 on this CPU, REFERENCE section 3 (fp32, 2 threads, its default architecture,
-# 1 decoder layer): train step s, policy call ms
+# LeRobot 0.4.4 measured once by this script's --lerobot-python mode on the project's 2-core
+# CPU (fp32, 2 threads, its default architecture, 1 decoder layer), for machines without a
+# LeRobot install: train step s, policy call ms. Rerun with --lerobot-python to measure.
 LEROBOT_REFERENCE = {"paper1dec-1cam": (6.1, 195.0)}
 # the LeRobot runs of this script: label -> (cameras, decoder layers)
 LEROBOT_SHAPES = {"paper-1cam": (1, 7), "paper-4cam": (4, 7), "paper1dec-1cam": (1, 1)}
@@ -121,7 +123,7 @@ def timed(fn, iters: int, warmup: int = 1) -> tuple[float, float, float]:
 
     That share is what makes a figure trustworthy: with libgomp's spinning barriers, one
     other busy process on a 2-core machine makes a 2-thread batch-1 control step several
-    times slower (paper-1cam-bf16: 60-66 ms quiet, 150-500 ms next to one busy loop).
+    times slower.
     """
     for _ in range(warmup):
         fn()
@@ -356,7 +358,7 @@ def main() -> int:
             source = "LeRobot measured in this run"
             if peer is None and label in LEROBOT_REFERENCE and args.threads == 2:
                 peer = dict(zip(("train_s", "control_ms"), LEROBOT_REFERENCE[label]))
-                source = "LeRobot figure of REFERENCE section 3 (not this run)"
+                source = "stored LeRobot figure, LEROBOT_REFERENCE (not this run)"
             if peer:
                 line = (f"  {name:20} wall: train {peer['train_s'] / r['train_s']:5.2f}x  "
                         f"control {peer['control_ms'] / r['control_ms']:5.2f}x")

@@ -1,4 +1,4 @@
-"""Learning measurements (issue 4, part 6): success against training wall time.
+"""Learning measurements: success against training wall time.
 
 (a) ``state`` preset on 50 scripted Transfer Cube episodes: success over 50 rollouts after
     15 minutes of training (target: at least 90 %).
@@ -6,7 +6,7 @@
     30 and 60 minutes (target: at least 50 % within 60 minutes).
 
 Each is evaluated with chunked execution (query every k steps) and with temporal
-ensembling (m = 0.01, REFERENCE section 3), on rollout seeds disjoint from the data's.
+ensembling (m = 0.01, Zhao et al. 2023, Section IV-A), on rollout seeds disjoint from the data's.
 
 Training runs against a wall-clock budget: at each time mark the trainer is stopped
 through its own Ctrl-C path (it finishes the step, saves the last checkpoint and its
@@ -78,9 +78,10 @@ def train_until(policy, cfg, run_dir: Path, seconds: float) -> float:
     Returns:
         The wall time it took (a little over ``seconds``: the step in flight finishes).
     """
+    from alohakit.checkpoint import train_state_path
     from alohakit.train import train
 
-    resume = (run_dir / "train_state.pt").exists()
+    resume = train_state_path(run_dir).exists()
     start = time.perf_counter()
     with _Budget(seconds) as budget:
         try:
@@ -88,7 +89,7 @@ def train_until(policy, cfg, run_dir: Path, seconds: float) -> float:
         except KeyboardInterrupt:
             if not budget.fired:
                 raise  # the user's Ctrl-C
-    if not (run_dir / "train_state.pt").exists():
+    if not train_state_path(run_dir).exists():
         raise RuntimeError(f"the budget of {seconds:.0f} s ended before the first step; give more time")
     return time.perf_counter() - start
 
@@ -111,9 +112,10 @@ def main() -> int:
     import logging
 
     logging.basicConfig(level=logging.WARNING)
-    from alohakit.commands.evaluate import run_eval
-    from alohakit.checkpoint import load_train_state
-    from alohakit.data.recorder import RecordConfig, record
+    from alohakit.evaluate_run import run_eval
+    from alohakit.checkpoint import checkpoint_path, load_train_state, train_state_path
+    from alohakit.record_sim import RecordConfig, record
+    from alohakit.sim.spec import SimSpec
     from alohakit.policies.config import make_config
     from alohakit.train import TrainConfig
 
@@ -124,13 +126,13 @@ def main() -> int:
         parse_mode(m)
     out = Path(args.out or f"runs/bench_{args.preset}")
     data_dir, run_dir, marks_dir = out / f"data_{args.episodes}", out / "run", out / "marks"
-    if (run_dir / "train_state.pt").exists():
+    if train_state_path(run_dir).exists():
         raise SystemExit(f"{run_dir} already holds a run; remove it (the data in {data_dir} is kept) "
                          f"or pass another --out")
 
     t = time.perf_counter()
     height, width = setting["size"]
-    record(data_dir, RecordConfig(TASK, args.episodes, cameras=("top",), height=height, width=width),
+    record(data_dir, RecordConfig(SimSpec(TASK, cameras=("top",), height=height, width=width), args.episodes),
            workers=args.workers)
     print(f"data: {args.episodes} episodes in {data_dir} ({time.perf_counter() - t:.0f} s)")
 
@@ -142,8 +144,8 @@ def main() -> int:
     trained_s, rows = 0.0, []
     for mark in marks:
         trained_s += train_until(policy, cfg, run_dir, mark * 60 - trained_s)
-        step = load_train_state(run_dir / "train_state.pt")["step"]
-        shutil.copy(run_dir / "last.safetensors", marks_dir / f"{mark:g}min.safetensors")
+        step = load_train_state(train_state_path(run_dir))["step"]
+        shutil.copy(checkpoint_path(run_dir, "last"), marks_dir / f"{mark:g}min.safetensors")
         print(f"{mark:g} min mark: {step} steps in {trained_s:.0f} s of training", flush=True)
         for mode in modes:
             te, every = parse_mode(mode)

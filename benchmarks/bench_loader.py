@@ -21,15 +21,10 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from alohakit.data.dataset import (
-    ChunkDataset,
-    StepBatchSampler,
-    collate_batch,
-    compute_dataset_stats,
-    list_episodes,
-)
+from alohakit.data.dataset import ChunkDataset, collate_batch, compute_dataset_stats, list_episodes
 from alohakit.data.episode import Episode
 from alohakit.data.hdf5 import write_episode
+from alohakit.data.sampler import StepBatchSampler
 from alohakit.policies.act import act_loss, build_act
 from alohakit.policies.config import PRESETS, make_config
 

@@ -5,9 +5,21 @@ from __future__ import annotations
 import json
 
 import imageio.v3 as iio
+import pytest
 
 from alohakit.cli import main
-from alohakit.commands.demo import VIDEO_SIZE
+from alohakit.commands.demo import VIDEO_SIZE, format_minutes
+
+
+@pytest.mark.parametrize("seconds,text", [(0.4, "0 min 0 s"), (59.4, "0 min 59 s"), (59.6, "1 min 0 s"),
+                                          (60.0, "1 min 0 s"), (119.7, "2 min 0 s"), (125.4, "2 min 5 s")])
+def test_minutes_round_to_whole_seconds_first(seconds, text):
+    assert format_minutes(seconds) == text
+
+
+def test_demo_rejects_a_bad_option_naming_it(capsys):
+    assert main(["demo", "--steps", "0"]) == 2
+    assert "alohakit demo: error: --steps must be a positive integer, got 0" in capsys.readouterr().err
 
 
 def test_demo_records_trains_evaluates_and_says_where(tmp_path, capsys, one_torch_thread):

@@ -13,6 +13,7 @@ import pytest
 from alohakit import evaluate as ev
 from alohakit import metrics
 from alohakit.robot import start_qpos
+from alohakit.sim.spec import SimSpec
 
 
 # --- statistics -----------------------------------------------------------------------
@@ -78,7 +79,7 @@ def test_summarize_gives_no_stages_for_a_real_task_and_rejects_empty_input():
     s = metrics.summarize("slot_battery", [judged, _rollout(1, 0, 0.0, [1.0])])
     assert (s["successes"], s["stages"], s["reward_reached"]) == (1, {}, {})
     with pytest.raises(ValueError, match="sim task"):
-        ev.EnvSpec("slot_battery")
+        SimSpec("slot_battery")
     with pytest.raises(ValueError, match="at least one"):
         metrics.summarize("transfer_cube", [])
 
@@ -126,7 +127,7 @@ class ReplayFactory:
     def __call__(self) -> ReplayPolicy:
         from alohakit.scripted import scripted_episode
 
-        episode, info = scripted_episode(self.task, self.seed, cameras=(), episode_len=self.episode_len)
+        episode, info = scripted_episode(SimSpec(self.task, cameras=(), episode_len=self.episode_len), self.seed)
         assert info["success"], "the scripted demonstration itself failed; the test needs one that succeeds"
         return ReplayPolicy(episode.action)
 
@@ -142,7 +143,7 @@ class StandStill:
 
 
 def test_replaying_the_scripted_actions_succeeds_and_standing_still_fails():
-    spec = ev.EnvSpec(TASK, episode_len=400, **SMALL)
+    spec = SimSpec(TASK, cameras=(), episode_len=400, **SMALL)
     (replay,) = ev.evaluate(ReplayFactory(TASK, SEED, 400), spec, [SEED])
     assert replay.success and replay.max_reward == 4 and replay.steps == 400
     assert replay.latencies_s.shape == (400,)
@@ -153,12 +154,21 @@ def test_replaying_the_scripted_actions_succeeds_and_standing_still_fails():
     assert 4 * 10 < replay.episode_return <= 4 * 400
 
 
+def test_a_judge_gives_the_verdict_before_progress_sees_the_rollout():
+    spec = SimSpec(TASK, cameras=(), episode_len=3, **SMALL)
+    seen = []
+    (judged,) = ev.evaluate(StandStill, spec, [SEED], judge=lambda r: r.steps == 3,
+                            progress=lambda r: seen.append(r.success))
+    assert judged.success and seen == [True] and judged.max_reward == 0
+    assert ev.with_cameras(spec, ("top", "angle")).cameras == ("top", "angle")
+
+
 def test_parallel_rollouts_equal_serial_ones_and_videos_and_json(tmp_path):
     import imageio.v3 as iio
 
     # The replay of seed 7 run on seeds 7, 8, 9: success on 7, other object poses on the
     # others, so the seeds give different outcomes that must match exactly.
-    spec = ev.EnvSpec(TASK, episode_len=250, **SMALL)
+    spec = SimSpec(TASK, cameras=(), episode_len=250, **SMALL)
     factory = ReplayFactory(TASK, SEED, 250)
     seeds = [SEED, SEED + 1, SEED + 2]
     serial = ev.evaluate(factory, spec, seeds, workers=1)
@@ -193,13 +203,13 @@ def tiny_run(tmp_path_factory):
     at a size that takes seconds."""
     import torch
 
-    from alohakit.data.recorder import RecordConfig, record
+    from alohakit.record_sim import RecordConfig, record
     from alohakit.policies.config import make_config
     from alohakit.train import TrainConfig, train
 
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("tiny_run")
-    config = RecordConfig(TASK, 2, cameras=("top",), height=32, width=32, episode_len=EPISODE_LEN,
+    config = RecordConfig(SimSpec(TASK, cameras=("top",), height=32, width=32, episode_len=EPISODE_LEN), 2,
                           keep_failed=True)
     record(root / "data", config, workers=1, progress=False)
     policy = make_config("state", d_model=32, dim_feedforward=64, n_heads=2, enc_layers=1, dec_layers=1,
@@ -229,7 +239,7 @@ def test_eval_command_writes_results_and_video(tiny_run, tmp_path):
 
 
 def test_eval_rejects_training_seeds_and_another_task(tiny_run):
-    from alohakit.commands.evaluate import run_eval
+    from alohakit.evaluate_run import run_eval
 
     with pytest.raises(ValueError, match="seeds of the training episodes"):
         run_eval(tiny_run, episodes=3, seed=0, videos=0, episode_len=5)
@@ -238,7 +248,7 @@ def test_eval_rejects_training_seeds_and_another_task(tiny_run):
 
 
 def test_act_rollouts_equal_across_worker_counts(tiny_run, tmp_path):
-    from alohakit.commands.evaluate import run_eval
+    from alohakit.evaluate_run import run_eval
 
     kwargs = dict(episodes=3, videos=0, episode_len=EPISODE_LEN, query_every=3)
     serial = run_eval(tiny_run, workers=1, out=tmp_path / "s.json", **kwargs)

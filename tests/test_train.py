@@ -15,11 +15,10 @@ from safetensors.torch import load_file
 import alohakit.train as train_module
 from alohakit.checkpoint import load_run
 from alohakit.cli import main as cli_main
-from alohakit.commands.train import parse_override
 from alohakit.data.hdf5 import EpisodeFile
 from alohakit.policies.act import build_act
 from alohakit.policies.act_policy import ACTPolicy
-from alohakit.policies.config import make_config
+from alohakit.policies.config import make_config, parse_override
 from alohakit.train import TrainConfig, load_policy, train
 
 TINY = dict(d_model=32, n_heads=2, dim_feedforward=64, enc_layers=1, dec_layers=1, vae_enc_layers=1,
@@ -63,7 +62,7 @@ def test_state_policy_learns_and_writes_the_run(tmp_path, write_episodes):
         assert (run / name).is_file(), name
     assert any((run / "tb").iterdir())
     info = load_run(run)
-    assert info.policy.env_state_dim == 7  # taken from the data
+    assert info.act.env_state_dim == 7  # taken from the data
     assert len(info.data["val_episodes"]) == 1 and len(info.data["train_episodes"]) == 4
     names = [f"episode_{i}.hdf5" for i in range(5)]
     seeds = dict(zip(info.data["train_episodes"] + info.data["val_episodes"],
@@ -197,6 +196,20 @@ def test_parse_override_types_and_errors():
         parse_override("chunk_sise=50")
     with pytest.raises(ValueError, match="chunk_size is int"):
         parse_override("chunk_size=fifty")
+
+
+@pytest.mark.parametrize("verb,args,message", [
+    ("train", ["--out", "x", "--steps", "-5"], "--steps must be a positive integer, got -5"),
+    ("train", ["--out", "x", "--steps", "5", "--set", "chunk_size=fifty"], "chunk_size is int"),
+    ("eval", ["--run", "x", "--episodes", "0"], "--episodes must be a positive integer, got 0"),
+])
+def test_bad_options_exit_2_before_torch_is_imported(tmp_path, verb, args, message):
+    code = ("import sys; from alohakit.cli import main; status = main(sys.argv[1:]); "
+            "assert 'torch' not in sys.modules, 'torch was imported'; sys.exit(status)")
+    proc = subprocess.run([sys.executable, "-c", code, verb, *args], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert f"alohakit {verb}: error: " in proc.stderr and message in proc.stderr
 
 
 def test_ddp_two_processes_match_one_process(tmp_path, write_episodes):

@@ -1,6 +1,7 @@
 """The run directory a training writes, and loading a trained policy from it.
 
-Layout (docs/ARCHITECTURE.md, "Runs"):
+Layout (docs/ARCHITECTURE.md, "Runs"); the names are the constants below, and no other
+module spells them:
 
     RUN/config.json        {"policy": ACTConfig, "train": TrainConfig, "data": split and seeds}
     RUN/stats.json         normalization stats (alohakit.data.stats)
@@ -9,6 +10,7 @@ Layout (docs/ARCHITECTURE.md, "Runs"):
     RUN/train_state.pt     optimizer, scheduler, step, RNG states, history: for --resume
     RUN/tb/                TensorBoard scalars
     RUN/loss.png           loss curves
+    RUN/eval_<checkpoint>_<mode>.json   results of ``alohakit eval`` (videos in a folder beside)
 
 Weights are safetensors and configs JSON, so loading a run never unpickles code; the
 train state holds only tensors and plain containers and is read with weights_only=True.
@@ -23,27 +25,33 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from safetensors import safe_open
 from safetensors.torch import load_model, save_model
 
-from alohakit.data.dataset import (
-    EpisodeInfo,
-    check_episodes,
-    compute_dataset_stats,
-    list_episodes,
-    scan_episodes,
-    split_episodes,
-)
+from alohakit.data.dataset import EpisodeInfo, check_episodes, compute_dataset_stats, list_episodes, scan_episodes
+from alohakit.data.split import split_episodes
 from alohakit.data.stats import Stats, load_stats, save_stats
+from alohakit.devices import resolve_device
 from alohakit.policies.config import ACTConfig
+
+if TYPE_CHECKING:
+    from alohakit.policies.act_policy import ACTPolicy
 
 CONFIG_FILE = "config.json"
 STATS_FILE = "stats.json"
 TRAIN_STATE_FILE = "train_state.pt"
+TENSORBOARD_DIR = "tb"
+LOSS_PLOT_FILE = "loss.png"
+#: The saved weights: RUN/<name>.safetensors (`checkpoint_path`).
 CHECKPOINTS = ("best", "last")
+
+
+def eval_results_name(checkpoint: str, mode: str) -> str:
+    """The file name of an evaluation's results in the run directory."""
+    return f"eval_{checkpoint}_{mode}.json"
 
 
 @dataclass
@@ -51,7 +59,7 @@ class RunInfo:
     """What a run directory says about its training.
 
     Attributes:
-        policy: The ACT config the weights were built with.
+        act: The ACT config the weights were built with (config.json's "policy").
         train: The training config (``TrainConfig`` as a dict).
         data: ``dir``, the train/val episode file names (``train_episodes``,
             ``val_episodes``) and their sim seeds (``train_seeds``, ``val_seeds``; None
@@ -59,7 +67,7 @@ class RunInfo:
         stats: Normalization stats.
     """
 
-    policy: ACTConfig
+    act: ACTConfig
     train: dict[str, Any]
     data: dict[str, Any]
     stats: Stats
@@ -73,7 +81,7 @@ def save_run(run_dir: str | os.PathLike, run: RunInfo) -> None:
     """Write config.json and stats.json into `run_dir` (created if needed)."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    config = {"policy": run.policy.to_dict(), "train": run.train, "data": run.data}
+    config = {"policy": run.act.to_dict(), "train": run.train, "data": run.data}
     tmp = _atomic(run_dir / CONFIG_FILE)
     tmp.write_text(json.dumps(config, indent=1))
     os.replace(tmp, run_dir / CONFIG_FILE)
@@ -98,7 +106,7 @@ def load_run(run_dir: str | os.PathLike) -> RunInfo:
     if missing:
         raise ValueError(f"{config_path}: lacks {sorted(missing)}; not written by alohakit train")
     return RunInfo(
-        policy=ACTConfig.from_dict(config["policy"]),
+        act=ACTConfig.from_dict(config["policy"]),
         train=config["train"],
         data=config["data"],
         stats=load_stats(run_dir / STATS_FILE),
@@ -129,18 +137,18 @@ RESUME_FIXED = ("seed", "val_fraction", "val_samples", "grad_clip")
 
 @dataclass
 class PreparedRun:
-    """The data side of a run: its config fitted to the data, stats and episode split."""
+    """The data side of a run: its ACT config fitted to the data, stats and episode split."""
 
-    policy: ACTConfig
+    act: ACTConfig
     stats: Stats
     train_episodes: list[EpisodeInfo]
     val_episodes: list[EpisodeInfo]
 
 
-def _fit_to_data(policy: ACTConfig, infos: list[EpisodeInfo]) -> ACTConfig:
+def _fit_to_data(act: ACTConfig, infos: list[EpisodeInfo]) -> ACTConfig:
     """The state preset takes env_state_dim from the data (cube 7, insertion 14)."""
-    if policy.env_state_dim == 0:
-        return policy
+    if act.env_state_dim == 0:
+        return act
     sizes = {i.env_state_dim for i in infos}
     if len(sizes) != 1 or 0 in sizes:
         bad = next(i for i in infos if i.env_state_dim != max(sizes) or i.env_state_dim == 0)
@@ -148,16 +156,16 @@ def _fit_to_data(policy: ACTConfig, infos: list[EpisodeInfo]) -> ACTConfig:
             f"{bad.path}: env_state size {bad.env_state_dim} (0 = absent), others {sorted(sizes)}; "
             f"a policy with env_state needs sim episodes of one task that all record it"
         )
-    return dataclasses.replace(policy, env_state_dim=sizes.pop())
+    return dataclasses.replace(act, env_state_dim=sizes.pop())
 
 
-def prepare_run(policy: ACTConfig, train: dict[str, Any], run_dir: str | os.PathLike, resume: bool,
+def prepare_run(act: ACTConfig, train: dict[str, Any], run_dir: str | os.PathLike, resume: bool,
                 write: bool) -> PreparedRun:
     """Split, stats and config of a new run (written when `write`), or those of the run
     being resumed, checked against the data and the requested settings.
 
     Args:
-        policy: The requested ACT config (env_state_dim is taken from the data).
+        act: The requested ACT config (env_state_dim is taken from the data).
         train: The training config as a dict (``data_dir``, ``seed``, ``val_fraction``, ...).
         run_dir: The run directory.
         resume: Continue the run in `run_dir` rather than start one.
@@ -170,34 +178,14 @@ def prepare_run(policy: ACTConfig, train: dict[str, Any], run_dir: str | os.Path
     run_dir = Path(run_dir)
     data_dir = train["data_dir"]
     infos = scan_episodes(list_episodes(data_dir))
-    policy = _fit_to_data(policy, infos)
-    by_name = {i.path.name: i for i in infos}
+    act = _fit_to_data(act, infos)
     if resume:
-        run = load_run(run_dir)
-        conflicts = [f"{k}: run {v!r}, now {getattr(policy, k)!r}" for k, v in
-                     dataclasses.asdict(run.policy).items() if k != "backbone_weights"
-                     and getattr(policy, k) != v]
-        conflicts += [f"{k}: run {run.train.get(k)!r}, now {train.get(k)!r}" for k in RESUME_FIXED
-                      if run.train.get(k) != train.get(k)]
-        if conflicts:
-            raise ValueError(
-                f"--resume of {run_dir}: the command asks for settings the run was not trained with "
-                f"({'; '.join(conflicts)}); drop those options (a run keeps its config) or train into a "
-                f"new --out folder"
-            )
-        missing = [n for n in run.data["train_episodes"] + run.data["val_episodes"] if n not in by_name]
-        if missing:
-            raise ValueError(f"--resume of {run_dir}: episodes {missing[:5]} are not in {data_dir}")
-        prepared = PreparedRun(run.policy, run.stats, [by_name[n] for n in run.data["train_episodes"]],
-                               [by_name[n] for n in run.data["val_episodes"]])
+        prepared = _resumed(act, train, run_dir, infos)
     else:
-        train_paths, val_paths = split_episodes([i.path for i in infos], train["val_fraction"], train["seed"])
-        stats = compute_dataset_stats(train_paths, use_env_state=policy.env_state_dim > 0)
-        prepared = PreparedRun(policy, stats, [by_name[p.name] for p in train_paths],
-                               [by_name[p.name] for p in val_paths])
-    check_episodes(prepared.train_episodes + prepared.val_episodes, prepared.policy.cameras,
-                   prepared.policy.env_state_dim)
-    check_stats_fit(prepared.policy, prepared.stats, data_dir)
+        prepared = _new_split(act, train, infos)
+    check_episodes(prepared.train_episodes + prepared.val_episodes, prepared.act.cameras,
+                   prepared.act.env_state_dim)
+    check_stats_fit(prepared.act, prepared.stats, data_dir)
     if write and not resume:
         data = {
             "dir": str(Path(data_dir).resolve()),
@@ -206,8 +194,37 @@ def prepare_run(policy: ACTConfig, train: dict[str, Any], run_dir: str | os.Path
             "train_seeds": [i.seed for i in prepared.train_episodes],
             "val_seeds": [i.seed for i in prepared.val_episodes],
         }
-        save_run(run_dir, RunInfo(policy=prepared.policy, train=train, data=data, stats=prepared.stats))
+        save_run(run_dir, RunInfo(act=prepared.act, train=train, data=data, stats=prepared.stats))
     return prepared
+
+
+def _new_split(act: ACTConfig, train: dict[str, Any], infos: list[EpisodeInfo]) -> PreparedRun:
+    by_name = {i.path.name: i for i in infos}
+    train_paths, val_paths = split_episodes([i.path for i in infos], train["val_fraction"], train["seed"])
+    stats = compute_dataset_stats(train_paths, use_env_state=act.env_state_dim > 0)
+    return PreparedRun(act, stats, [by_name[p.name] for p in train_paths], [by_name[p.name] for p in val_paths])
+
+
+def _resumed(act: ACTConfig, train: dict[str, Any], run_dir: Path, infos: list[EpisodeInfo]) -> PreparedRun:
+    """The stored run, checked against the requested settings and the data folder."""
+    run = load_run(run_dir)
+    conflicts = [f"{k}: run {v!r}, now {getattr(act, k)!r}" for k, v in
+                 dataclasses.asdict(run.act).items() if k != "backbone_weights"
+                 and getattr(act, k) != v]
+    conflicts += [f"{k}: run {run.train.get(k)!r}, now {train.get(k)!r}" for k in RESUME_FIXED
+                  if run.train.get(k) != train.get(k)]
+    if conflicts:
+        raise ValueError(
+            f"--resume of {run_dir}: the command asks for settings the run was not trained with "
+            f"({'; '.join(conflicts)}); drop those options (a run keeps its config) or train into a "
+            f"new --out folder"
+        )
+    by_name = {i.path.name: i for i in infos}
+    missing = [n for n in run.data["train_episodes"] + run.data["val_episodes"] if n not in by_name]
+    if missing:
+        raise ValueError(f"--resume of {run_dir}: episodes {missing[:5]} are not in {train['data_dir']}")
+    return PreparedRun(run.act, run.stats, [by_name[n] for n in run.data["train_episodes"]],
+                       [by_name[n] for n in run.data["val_episodes"]])
 
 
 def checkpoint_path(run_dir: str | os.PathLike, checkpoint: str) -> Path:
@@ -215,6 +232,11 @@ def checkpoint_path(run_dir: str | os.PathLike, checkpoint: str) -> Path:
     if checkpoint not in CHECKPOINTS:
         raise ValueError(f"checkpoint must be one of {CHECKPOINTS}, got {checkpoint!r}")
     return Path(run_dir) / f"{checkpoint}.safetensors"
+
+
+def train_state_path(run_dir: str | os.PathLike) -> Path:
+    """RUN/train_state.pt, what ``--resume`` continues from."""
+    return Path(run_dir) / TRAIN_STATE_FILE
 
 
 def save_weights(path: str | os.PathLike, model: torch.nn.Module) -> None:
@@ -269,52 +291,6 @@ def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
-def plot_losses(history: dict[str, list[list[float]]], path: str | os.PathLike) -> None:
-    """Training loss per step (and its running mean) and validation loss, log scale."""
-    import numpy as np
-    from matplotlib.figure import Figure  # no pyplot: leaves the caller's backend alone
-
-    fig = Figure(figsize=(8, 4.5))
-    ax = fig.subplots()
-    if history["train"]:
-        train = np.asarray(history["train"])  # (n, 4): step, loss, l1, kl
-        ax.plot(train[:, 0], train[:, 1], color="tab:blue", alpha=0.25, lw=0.8)
-        width = max(1, len(train) // 50)
-        smooth = np.convolve(train[:, 1], np.ones(width) / width, mode="valid")
-        ax.plot(train[width - 1:, 0], smooth, color="tab:blue", label=f"train (mean of {width})")
-    if history["val"]:
-        val = np.asarray(history["val"])
-        ax.plot(val[:, 0], val[:, 1], "o-", color="tab:orange", label="validation")
-    ax.set_yscale("log")
-    ax.set_xlabel("step")
-    ax.set_ylabel("loss (L1 + kl_weight * KL)")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-
-
-def resolve_device(device: str, local_rank: int = 0) -> torch.device:
-    """'auto' -> cuda (this process's GPU), else mps, else cpu; other names checked.
-
-    Raises:
-        ValueError: unknown device name. RuntimeError: the device is not available.
-    """
-    if device == "auto":
-        if torch.cuda.is_available():
-            return torch.device("cuda", local_rank)
-        if torch.backends.mps.is_available():
-            return torch.device("mps")
-        return torch.device("cpu")
-    if device not in ("cpu", "cuda", "mps"):
-        raise ValueError(f"device must be one of auto, cpu, cuda, mps; got {device!r}")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("--device cuda asked for but torch sees no CUDA GPU; use --device cpu or auto")
-    if device == "mps" and not torch.backends.mps.is_available():
-        raise RuntimeError("--device mps asked for but MPS is not available; use --device cpu or auto")
-    return torch.device("cuda", local_rank) if device == "cuda" else torch.device(device)
-
-
 def build_model(cfg: ACTConfig) -> torch.nn.Module:
     """The ACT model of a stored config, for loading weights into.
 
@@ -333,13 +309,14 @@ def load_policy(
     query_every: int | None = None,
     device: str = "cpu",
     precision: str = "fp32",
-):
+) -> ACTPolicy:
     """A ready `ACTPolicy` from a run directory.
 
     Args:
         run_dir: The --out folder of `alohakit train`.
         checkpoint: "best" (lowest validation loss) or "last".
-        temporal_ensemble_m: Ensembling weight m (REFERENCE section 3); None disables it.
+        temporal_ensemble_m: Ensembling weight m (Zhao et al. 2023, Section IV-A: 0.01);
+            None disables it.
         query_every: Steps between policy queries without ensembling (None: chunk size).
         device: "cpu", "cuda", "mps" or "auto".
         precision: "fp32" or "bf16".
@@ -350,12 +327,12 @@ def load_policy(
     from alohakit.policies.act_policy import ACTPolicy
 
     run = load_run(run_dir)
-    check_stats_fit(run.policy, run.stats, str(run_dir))
-    model = build_model(run.policy)
+    check_stats_fit(run.act, run.stats, str(run_dir))
+    model = build_model(run.act)
     load_weights(checkpoint_path(run_dir, checkpoint), model)
     return ACTPolicy(
         model,
-        run.policy,
+        run.act,
         run.stats,
         temporal_ensemble_m=temporal_ensemble_m,
         query_every=query_every,

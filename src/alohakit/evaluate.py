@@ -42,7 +42,6 @@ class RigSpec:
 
     Attributes:
         rig: path of the rig file.
-        task: any name; the robot reports no reward stages.
         cameras: cameras the policy reads (may be empty for a state-only policy).
         height: image height of every camera.
         width: image width of every camera.
@@ -50,7 +49,6 @@ class RigSpec:
     """
 
     rig: str
-    task: str = "real"
     cameras: tuple[str, ...] = ()
     height: int = 480
     width: int = 640
@@ -83,7 +81,7 @@ def build_env(spec: EnvSpec):
         from alohakit.hardware.session.real_env import make_real_env
 
         return make_real_env(spec.rig, cameras=spec.cameras, height=spec.height, width=spec.width,
-                             episode_len=spec.episode_len, task=spec.task)
+                             episode_len=spec.episode_len)
     from alohakit.sim import make_env
 
     return make_env(spec, control="joint")
@@ -304,9 +302,9 @@ def evaluate(
         raise ValueError(f"workers must be >= 1, got {workers}")
     if isinstance(spec, RigSpec) and workers != 1:
         raise ValueError(f"the real robot ({spec.rig}) runs one rollout at a time; use --workers 1")
-    if videos > 0 and video_dir is None:
-        raise ValueError("videos > 0 needs a video_dir")
     if videos > 0:
+        if video_dir is None:
+            raise ValueError("videos > 0 needs a video_dir")
         Path(video_dir).mkdir(parents=True, exist_ok=True)
     cams = spec.cameras or tuple(video_cameras)
     paths = [
@@ -314,10 +312,8 @@ def evaluate(
     ]
     workers = min(workers, len(seeds))
     results: list[Rollout] = []
-    if workers == 1:
-        tasks = _serial(policy_factory, spec, cams, seeds, paths)
-    else:
-        tasks = _parallel(policy_factory, spec, cams, seeds, paths, workers)
+    tasks = (_serial(policy_factory, spec, cams, seeds, paths) if workers == 1
+             else _parallel(policy_factory, spec, cams, seeds, paths, workers))
     for result in tasks:
         if judge is not None:
             result.success = bool(judge(result))

@@ -2,11 +2,11 @@
 
 glibc's malloc hands out big blocks (above a threshold that grows to at most 32 MiB) as
 fresh `mmap`s and unmaps them on `free`, and it returns the heap's free top to the kernel.
-An ACT training step at 480x640 frees and re-allocates activation buffers of up to 80 MB
-(the ResNet stem's output at batch 8), and the kernel zeroes each page of a new mapping on
-first touch: 30,000-140,000 minor page faults per `paper`-preset bf16 step on our 2-core
-CPU (1 or 2 threads), under 2,000 once freed memory stays in the heap, and the step 6-30 %
-faster (benchmarks/bench_act_speed.py, `faults/step`, `--malloc-defaults` to compare).
+An ACT training step at 480x640 frees and re-allocates activation buffers far above that
+threshold (the ResNet stem's output at batch 8), and the kernel zeroes each page of a new
+mapping on first touch, so every step pays tens of thousands of minor page faults; once
+freed memory stays in the heap they nearly vanish and the step is faster
+(benchmarks/bench_act_speed.py measures both: `faults/step`, `--malloc-defaults` to compare).
 Torch's CPU allocator has no cache of its own; it calls malloc. Batch-1 inference frees
 nothing that large and gains nothing, so only the trainer calls this.
 

@@ -4,17 +4,11 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from alohakit.data.dataset import (
-    ChunkDataset,
-    StepBatchSampler,
-    collate_batch,
-    compute_dataset_stats,
-    decode_frame,
-    list_episodes,
-    scan_episodes,
-    split_episodes,
-)
+from alohakit.data.dataset import ChunkDataset, collate_batch, compute_dataset_stats, list_episodes, scan_episodes
+from alohakit.data.frames import decode_frame
 from alohakit.data.hdf5 import EpisodeFile
+from alohakit.data.sampler import StepBatchSampler
+from alohakit.data.split import split_episodes
 
 
 def _dataset(paths, in_memory=True, chunk=8, cameras=("top",), size=(32, 40), env_state=False):

@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from alohakit.policies.act import build_act
-from alohakit.policies.act_policy import ACTPolicy, PackedLinear, pack_linears
+from alohakit.policies.act_policy import ACTPolicy
 from alohakit.policies.base import Policy
+from alohakit.policies.cpu_inference import PackedLinear, pack_linears
 from alohakit.policies.temporal_ensemble import TemporalEnsembler
 
 K = 5

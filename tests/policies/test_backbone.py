@@ -8,8 +8,8 @@ from safetensors.torch import save_file
 from torchvision.models import resnet18
 from torchvision.ops import FrozenBatchNorm2d
 
-from alohakit.policies.act_policy import OneDNNBackbone, fold_backbone
 from alohakit.policies.backbone import Backbone, build_backbone, feature_size
+from alohakit.policies.cpu_inference import OneDNNBackbone, fold_backbone
 
 
 def _randomize_batch_norms(backbone: Backbone, seed: int = 0) -> None:

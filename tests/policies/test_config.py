@@ -28,7 +28,8 @@ def test_paper_preset_is_the_paper_table():
 
 
 def test_paper_parameter_counts_match_the_original():
-    # REFERENCE section 3: 83.9M with 7 decoder layers, 51.6M with 1 (the original also has
+    # tonyzhaozh/act detr/models/detr_vae.py prints "number of parameters: 83.91M" for the
+    # paper's settings, 51.6M with 1 decoder layer (the original also has
     # a 513-parameter is_pad head that nothing uses; we leave it out).
     with torch.device("meta"):  # shapes only: no memory, no init time
         counts = {n: sum(p.numel() for p in build_act(make_config("paper", dec_layers=n)).parameters())

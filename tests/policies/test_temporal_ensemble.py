@@ -9,7 +9,8 @@ from alohakit.policies.temporal_ensemble import TemporalEnsembler
 
 
 def brute_force(chunks: np.ndarray, t: int, m: float) -> np.ndarray:
-    """REFERENCE section 3: mean over chunks s <= t covering t, weights exp(-m*i), i=0 the oldest."""
+    """tonyzhaozh/act imitate_episodes.py (temporal_agg): mean over chunks s <= t covering t,
+    weights exp(-m*i), i=0 the oldest."""
     k = chunks.shape[1]
     covering = list(range(max(0, t - k + 1), t + 1))  # oldest first
     weights = np.exp(-m * np.arange(len(covering)))

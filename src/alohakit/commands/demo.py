@@ -36,17 +36,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="processes for recording and evaluation (default: all cores)")
 
 
-def _minutes(seconds: float) -> str:
-    return f"{int(seconds // 60)} min {seconds % 60:.0f} s"
+def format_minutes(seconds: float) -> str:
+    """``125.4`` -> ``"2 min 5 s"``: rounded to whole seconds first, so 59.6 s is "1 min 0 s"."""
+    minutes, secs = divmod(round(seconds), 60)
+    return f"{minutes} min {secs} s"
+
+
+def _check(args: argparse.Namespace) -> None:
+    """Reject bad options before anything runs, naming the option."""
+    for option in ("episodes", "steps", "eval_episodes", "workers"):
+        value = getattr(args, option)
+        if value < 1:
+            raise ValueError(f"--{option.replace('_', '-')} must be a positive integer, got {value}")
 
 
 def run(args: argparse.Namespace) -> int:
     import logging
 
+    _check(args)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    from alohakit.commands.evaluate import format_summary, run_eval
-    from alohakit.data.recorder import RecordConfig, record
+    from alohakit.checkpoint import LOSS_PLOT_FILE, train_state_path
+    from alohakit.evaluate_run import format_summary, rollout_line, run_eval
     from alohakit.policies.config import make_config
+    from alohakit.record_sim import RecordConfig, record
+    from alohakit.sim.spec import SimSpec
     from alohakit.train import TrainConfig, train
 
     out = Path(args.out)
@@ -60,14 +73,14 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"[1/3] recording {args.episodes} scripted {TASK} episodes into {data_dir}", flush=True)
     t = time.perf_counter()
-    record(data_dir, RecordConfig(TASK, args.episodes, cameras=(RECORD_CAMERA,), height=RECORD_SIZE[0],
-                                  width=RECORD_SIZE[1]), workers=args.workers)
+    sim = SimSpec(TASK, cameras=(RECORD_CAMERA,), height=RECORD_SIZE[0], width=RECORD_SIZE[1])
+    record(data_dir, RecordConfig(sim, args.episodes), workers=args.workers)
     timings["record"] = time.perf_counter() - t
 
     print(f"[2/3] training the state preset for {args.steps} steps into {run_dir}", flush=True)
     t = time.perf_counter()
     cfg = TrainConfig(data_dir=str(data_dir), steps=args.steps, val_every=max(1, args.steps // 4), device="cpu")
-    result = train(make_config("state"), cfg, run_dir, resume=(run_dir / "train_state.pt").exists())
+    result = train(make_config("state"), cfg, run_dir, resume=train_state_path(run_dir).exists())
     timings["train"] = time.perf_counter() - t
     print(f"      trained {result.step} steps, best validation loss {result.best_val:.4f}", flush=True)
 
@@ -77,8 +90,7 @@ def run(args: argparse.Namespace) -> int:
 
     def progress(r) -> None:
         done.append(r)
-        print(f"      rollout {len(done)}/{args.eval_episodes}: stage {r.max_reward}/4"
-              f"{' success' if r.success else ''}", flush=True)
+        print("      " + rollout_line(len(done), args.eval_episodes, r), flush=True)
 
     results = run_eval(run_dir, task=TASK, episodes=args.eval_episodes, videos=1, video_size=VIDEO_SIZE,
                        workers=args.workers, out=out / "results.json", progress=progress)
@@ -87,8 +99,8 @@ def run(args: argparse.Namespace) -> int:
 
     print()
     print(format_summary(results))
-    print(f"run (config, checkpoints, loss curve {run_dir / 'loss.png'}): {run_dir}")
-    print("time: " + ", ".join(f"{k} {_minutes(v)}" for k, v in timings.items()) + f"; total {_minutes(total)}")
+    print(f"run (config, checkpoints, loss curve {run_dir / LOSS_PLOT_FILE}): {run_dir}")
+    print("time: " + ", ".join(f"{k} {format_minutes(v)}" for k, v in timings.items()) + f"; total {format_minutes(total)}")
     print("The demo trains briefly on a few episodes, so its success rate is far below the paper's.")
     print(f"The paper's setting on a GPU:\n  {PAPER_COMMAND}")
     return 0

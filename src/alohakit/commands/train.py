@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-from pathlib import Path
-from typing import Any
 
-from alohakit.data.dataset import DEFAULT_MEMORY_FRACTION
-from alohakit.policies.config import PRESETS, ACTConfig, make_config
-
-_TRUE, _FALSE = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
+from alohakit.devices import DEVICES
+from alohakit.policies.config import PRECISIONS, PRESETS, ACTConfig, make_config, parse_override
+from alohakit.train_config import DEFAULT_MEMORY_FRACTION, TrainConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,9 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="override an ACTConfig field, e.g. --set chunk_size=50 --set cameras=top,angle "
                         "--set image_size=240,320 (repeatable)")
-    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda", "mps"),
+    parser.add_argument("--device", default="auto", choices=DEVICES,
                         help="where to train (auto: cuda, then mps, then cpu)")
-    parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16"),
+    parser.add_argument("--precision", default="fp32", choices=PRECISIONS,
                         help="bf16 autocast or plain fp32 (weights stay fp32)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out exactly where its last checkpoint left off")
@@ -47,53 +44,43 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "images fit in memory, else up to 8)")
 
 
-def parse_override(text: str) -> tuple[str, Any]:
-    """``FIELD=VALUE`` -> (field, value typed as the ACTConfig field).
-
-    Raises:
-        ValueError: unknown field (listing the valid ones) or a value of the wrong type.
-    """
-    fields = {f.name: f for f in dataclasses.fields(ACTConfig)}
-    name, sep, raw = text.partition("=")
-    name = name.strip()
-    if not sep or name not in fields:
-        raise ValueError(f"--set {text!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
-    kind = str(fields[name].type)
-    try:
-        if kind.startswith("tuple[str"):
-            return name, tuple(x.strip() for x in raw.split(",") if x.strip())
-        if kind.startswith("tuple[int"):
-            return name, tuple(int(x) for x in raw.replace("x", ",").split(","))
-        if kind == "bool":
-            if raw.lower() not in _TRUE | _FALSE:
-                raise ValueError(f"{raw!r} is not true/false")
-            return name, raw.lower() in _TRUE
-        if kind == "int":
-            return name, int(raw)
-        if kind == "float":
-            return name, float(raw)
-        if "None" in kind and raw.lower() in ("", "none"):
-            return name, None
-        return name, raw
-    except ValueError as e:
-        raise ValueError(f"--set {text!r}: {name} is {kind}: {e}") from e
-
-
-def _policy_config(args: argparse.Namespace, stored) -> ACTConfig:
+def _act_config(args: argparse.Namespace, stored) -> ACTConfig:
     overrides = dict(parse_override(t) for t in args.set)
     for key, value in (("batch_size", args.batch_size), ("lr", args.lr),
                        ("backbone_weights", args.backbone_weights)):
         if value is not None:
             overrides[key] = value
     if stored is not None and args.preset is None:
-        return dataclasses.replace(stored.policy, **overrides)  # checked against the run in train()
+        return dataclasses.replace(stored.act, **overrides)  # checked against the run in train()
     return make_config(args.preset or "cpu", **overrides)
+
+
+def _check(args: argparse.Namespace) -> None:
+    """Reject bad options before torch is imported, naming the option."""
+    checks = (
+        ("--steps", args.steps, args.steps >= 1, "a positive integer"),
+        ("--val-every", args.val_every, args.val_every >= 0, "an integer >= 0 (0: never)"),
+        ("--batch-size", args.batch_size, args.batch_size is None or args.batch_size >= 1, "a positive integer"),
+        ("--lr", args.lr, args.lr is None or args.lr > 0, "> 0"),
+        ("--val-fraction", args.val_fraction, args.val_fraction is None or 0 <= args.val_fraction < 1,
+         "in [0, 1)"),
+        ("--grad-clip", args.grad_clip, args.grad_clip is None or args.grad_clip > 0, "> 0"),
+        ("--memory-fraction", args.memory_fraction, 0 < args.memory_fraction <= 1, "in (0, 1]"),
+        ("--workers", args.workers, args.workers is None or args.workers >= 0, "an integer >= 0"),
+    )
+    for option, value, ok, what in checks:
+        if not ok:
+            raise ValueError(f"{option} must be {what}, got {value}")
+    for text in args.set:
+        parse_override(text)
 
 
 def run(args: argparse.Namespace) -> int:
     import logging
 
-    from alohakit.train import TrainConfig, load_run, train
+    _check(args)
+    from alohakit.checkpoint import load_run, train_state_path
+    from alohakit.train import train
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     stored = load_run(args.out) if args.resume else None
@@ -105,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     data = pick(args.data, "data_dir", None)
     if data is None:
         raise ValueError("--data is required (the folder of episodes to train on)")
-    if not args.resume and (Path(args.out) / "train_state.pt").exists():
+    if not args.resume and train_state_path(args.out).exists():
         raise ValueError(f"{args.out} already holds a run; pass --resume to continue it or choose a new --out")
     cfg = TrainConfig(
         data_dir=data,
@@ -120,11 +107,8 @@ def run(args: argparse.Namespace) -> int:
         num_workers=args.workers,
         memory_fraction=args.memory_fraction,
     )
-    policy = _policy_config(args, stored)
-    try:
-        result = train(policy, cfg, args.out, resume=args.resume)
-    except KeyboardInterrupt as stop:
-        print(f"\n{stop or 'interrupted'}; the last checkpoint and train state are in {args.out}")
-        return 130
+    # Ctrl-C: train() saves the last checkpoint and train state, then raises
+    # KeyboardInterrupt("stopped at step N; continue with --resume") for the CLI (exit 130).
+    result = train(_act_config(args, stored), cfg, args.out, resume=args.resume)
     print(f"trained {result.step} steps into {args.out}: best validation loss {result.best_val:.4f}")
     return 0

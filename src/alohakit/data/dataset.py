@@ -16,22 +16,19 @@ from __future__ import annotations
 import logging
 import os
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, Sampler
+from torch.utils.data import DataLoader, Dataset
 
+from alohakit.data.frames import decode_frame
 from alohakit.data.hdf5 import EpisodeFile
 from alohakit.data.stats import Stats, compute_stats, stats_arrays
 
 logger = logging.getLogger(__name__)
-
-#: Default share of the available RAM that decoded images may take.
-DEFAULT_MEMORY_FRACTION = 0.5
 
 #: Above this many frames the in-memory decode runs in worker processes.
 PARALLEL_DECODE_FRAMES = 2000
@@ -90,31 +87,6 @@ def scan_episodes(paths: Sequence[Path]) -> list[EpisodeInfo]:
     return infos
 
 
-def split_episodes(
-    paths: Sequence[Path], val_fraction: float, seed: int
-) -> tuple[list[Path], list[Path]]:
-    """Episode-level train/validation split, fixed by `seed` (original ACT: 80/20).
-
-    With ``val_fraction > 0`` at least one episode goes to validation and one to training.
-
-    Raises:
-        ValueError: the fraction is outside [0, 1) or there are too few episodes to split.
-    """
-    if not 0.0 <= val_fraction < 1.0:
-        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
-    n = len(paths)
-    n_val = 0 if val_fraction == 0 else max(1, round(n * val_fraction))
-    if n - n_val < 1:
-        raise ValueError(
-            f"{n} episode(s) cannot be split with val_fraction={val_fraction}; record more "
-            f"episodes or pass --val-fraction 0 (no validation)"
-        )
-    order = torch.randperm(n, generator=torch.Generator().manual_seed(seed)).tolist()
-    val = sorted(order[:n_val])
-    train = sorted(order[n_val:])
-    return [paths[i] for i in train], [paths[i] for i in val]
-
-
 def check_episodes(infos: Sequence[EpisodeInfo], cameras: Sequence[str], env_state_dim: int) -> None:
     """Check that every episode has the cameras and env_state the config asks for.
 
@@ -165,16 +137,6 @@ def available_memory_bytes() -> int:
 def image_bytes(n_frames: int, n_cameras: int, image_size: tuple[int, int]) -> int:
     """Bytes that `n_frames` decoded uint8 frames of `n_cameras` cameras take."""
     return n_frames * n_cameras * image_size[0] * image_size[1] * 3
-
-
-def decode_frame(frame: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
-    """(h, w, 3) uint8 frame -> (3, H, W) uint8, resized with cv2 INTER_AREA when needed."""
-    height, width = image_size
-    if frame.shape[:2] != (height, width):
-        # INTER_AREA averages the source pixels a target pixel covers: no aliasing when
-        # shrinking 480x640 camera frames.
-        frame = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
-    return np.ascontiguousarray(frame.transpose(2, 0, 1))
 
 
 class ChunkDataset(Dataset):
@@ -334,78 +296,3 @@ class _EpisodeFrames(Dataset):
 def collate_batch(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """DataLoader collate_fn for `ChunkDataset`: its ``__getitems__`` already batches."""
     return batch
-
-
-class StepBatchSampler(Sampler[list[int]]):
-    """Batches of flat sample indices that depend only on (seed, step).
-
-    The samples of step s are the global positions s*B .. s*B+B-1 of an endless sequence of
-    epochs, each epoch a permutation of all N timesteps drawn from a generator seeded with
-    (seed, epoch). So every timestep is drawn once per epoch (uniform over timesteps),
-    resuming at step s draws exactly the batches an uninterrupted run would, and rank r of
-    a world of W processes takes its own contiguous B/W share of each global batch.
-
-    Args:
-        num_samples: N, the dataset length.
-        batch_size: B, the global batch size (all ranks together).
-        seed: Data-order seed.
-        start_step: First step to draw.
-        steps: Number of steps to draw (None: endless).
-        rank: This process's rank.
-        world_size: Number of processes; must divide B.
-    """
-
-    def __init__(
-        self,
-        num_samples: int,
-        batch_size: int,
-        seed: int,
-        start_step: int = 0,
-        steps: int | None = None,
-        rank: int = 0,
-        world_size: int = 1,
-    ) -> None:
-        if num_samples < 1:
-            raise ValueError("StepBatchSampler needs at least one sample")
-        if batch_size % world_size:
-            raise ValueError(
-                f"batch size {batch_size} is not divisible by the {world_size} processes; "
-                f"pass --batch-size a multiple of {world_size}"
-            )
-        self.num_samples = num_samples
-        self.batch_size = batch_size
-        self.seed = seed
-        self.start_step = start_step
-        self.steps = steps
-        self.rank = rank
-        self.world_size = world_size
-        self._epoch = -1
-        self._perm: torch.Tensor | None = None
-
-    def _permutation(self, epoch: int) -> torch.Tensor:
-        if epoch != self._epoch:
-            gen = torch.Generator().manual_seed(self.seed * 1_000_003 + epoch)
-            self._perm = torch.randperm(self.num_samples, generator=gen)
-            self._epoch = epoch
-        return self._perm
-
-    def global_batch(self, step: int) -> list[int]:
-        """The B flat indices of step `step`, for all ranks together."""
-        out = []
-        for pos in range(step * self.batch_size, (step + 1) * self.batch_size):
-            epoch, offset = divmod(pos, self.num_samples)
-            out.append(int(self._permutation(epoch)[offset]))
-        return out
-
-    def __iter__(self) -> Iterator[list[int]]:
-        share = self.batch_size // self.world_size
-        step = self.start_step
-        while self.steps is None or step < self.start_step + self.steps:
-            batch = self.global_batch(step)
-            yield batch[self.rank * share:(self.rank + 1) * share]
-            step += 1
-
-    def __len__(self) -> int:
-        if self.steps is None:
-            raise TypeError("an endless StepBatchSampler has no length")
-        return self.steps

@@ -3,7 +3,7 @@
 qpos, action (and env_state for the state preset) are normalized per dimension with the
 mean and the standard deviation over all frames of the training episodes, the standard
 deviation clipped below at 1e-2 so that a joint that never moves is not blown up
-(REFERENCE section 3, "Normalization").
+(as tonyzhaozh/act utils.py ``get_norm_stats`` does: ``torch.clip(std, 1e-2, np.inf)``).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-#: Lower bound on every standard deviation (REFERENCE section 3).
+#: Lower bound on every standard deviation (tonyzhaozh/act utils.py, ``get_norm_stats``).
 STD_MIN = 1e-2
 
 #: Stats dict layout: key -> {"mean": [D], "std": [D]}, plain lists of floats.

@@ -1,4 +1,5 @@
-"""ACT: the CVAE action-chunking transformer (paper Sec. IV, REFERENCE section 3), and its loss.
+"""ACT: the CVAE action-chunking transformer (Zhao et al. 2023, Section IV; tonyzhaozh/act
+detr/models/detr_vae.py), and its loss.
 
 Training: a CVAE encoder reads [CLS, qpos, a_t..a_t+k-1] (padded actions masked) and gives
 a 32-d Gaussian z. The policy (the CVAE decoder) encodes [z, qpos, (env_state), image
@@ -153,7 +154,8 @@ class ACT(nn.Module):
         return out
 
     def param_groups(self, lr: float, lr_backbone: float, weight_decay: float) -> list[dict]:
-        """AdamW parameter groups: the backbone in its own group (REFERENCE section 3)."""
+        """AdamW parameter groups: the backbone in its own group (tonyzhaozh/act detr/main.py,
+        ``build_ACT_model_and_optimizer``: ``lr_backbone`` for the "backbone" parameters)."""
         backbone_ids = set() if self.backbone is None else {id(p) for p in self.backbone.parameters()}
         trainable = [(n, p) for n, p in self.named_parameters() if p.requires_grad]
         groups = [
@@ -202,7 +204,7 @@ def build_act(cfg: ACTConfig) -> ACT:
 def act_loss(
     out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], cfg: ACTConfig
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """ACT's training loss (REFERENCE section 3, "Loss").
+    """ACT's training loss (Zhao et al. 2023, Section IV-B; tonyzhaozh/act policy.py, ``ACTPolicy.__call__``).
 
     L1 between prediction and target, zeroed where `is_pad`, averaged over B x k x A (the
     original's mean, padded entries counting as zeros), plus kl_weight * KL(q(z|.) || N(0,I))

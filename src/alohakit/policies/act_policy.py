@@ -3,143 +3,27 @@
 It normalizes the observation with the training statistics, runs the model under
 `torch.inference_mode` (z = 0), unnormalizes the chunk and either executes it open loop,
 querying every `query_every` steps, or queries every step and temporally ensembles
-(REFERENCE section 3, "Inference and temporal ensembling").
+(Zhao et al. 2023, Section IV-A; tonyzhaozh/act imitate_episodes.py, ``temporal_agg``).
 
-The policy runs its own inference copy of the model: frozen batch norm folded into the
-convolutions once (training folds on the fly because the weights change), the backbone
-on oneDNN tensors with its weights reordered once, eval mode set once (LeRobot walks
-every module with eval() on each call, REFERENCE section 3), and with precision "bf16"
-the copy's weights stored in bf16 so no call re-casts them. Build a new ACTPolicy after
-further training.
+The policy runs its own inference copy of the model, built once by
+`alohakit.policies.cpu_inference.inference_model`, with eval mode set once (LeRobot's
+lerobot/policies/act/modeling_act.py calls ``self.eval()`` in every ``select_action``).
+Build a new ACTPolicy after further training.
 """
 
 from __future__ import annotations
 
-import copy
-import logging
 import time
-import warnings
 from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
-from torch import nn
-from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from alohakit.data.dataset import decode_frame
+from alohakit.data.frames import decode_frame
 from alohakit.policies.act import ACT
-from alohakit.policies.backbone import Backbone
-from alohakit.policies.config import ACTConfig
+from alohakit.policies.config import PRECISIONS, ACTConfig
+from alohakit.policies.cpu_inference import inference_model
 from alohakit.policies.temporal_ensemble import TemporalEnsembler
-
-with warnings.catch_warnings():
-    # torch.utils.mkldnn defines its modules with torch.jit.script_method, deprecated in
-    # recent torch (a FutureWarning at import), but it is still the only eager way to
-    # keep oneDNN-reordered conv weights
-    warnings.simplefilter("ignore", FutureWarning)
-    from torch.utils.mkldnn import to_mkldnn
-
-log = logging.getLogger(__name__)
-
-PRECISIONS = ("fp32", "bf16")
-
-
-def fold_backbone(backbone: Backbone) -> Backbone:
-    """Inference copy of a backbone: each conv+frozen-bn pair replaced by one conv with bias."""
-    folded = copy.deepcopy(backbone).eval()  # fuse_conv_bn_eval insists on eval mode
-    body = folded.body
-    body.conv1, body.bn1 = fuse_conv_bn_eval(body.conv1, body.bn1), nn.Identity()
-    for layer in (body.layer1, body.layer2, body.layer3, body.layer4):
-        for block in layer:
-            block.conv1, block.bn1 = fuse_conv_bn_eval(block.conv1, block.bn1), nn.Identity()
-            block.conv2, block.bn2 = fuse_conv_bn_eval(block.conv2, block.bn2), nn.Identity()
-            if block.downsample is not None:
-                block.downsample[0] = fuse_conv_bn_eval(block.downsample[0], block.downsample[1])
-                block.downsample[1] = nn.Identity()
-    folded.fold_batch_norm = False  # the modules themselves now hold the folded weights
-    return folded
-
-
-class OneDNNBackbone(nn.Module):
-    """Inference-only backbone on oneDNN tensors with weights reordered once.
-
-    In eager mode each CPU convolution reorders its weights to oneDNN's blocked layout on
-    every call; converted modules keep them in that layout (batch-1 ResNet18 at 480x640 in
-    bf16: 35 instead of 52 ms of CPU time, 1 thread).
-    """
-
-    def __init__(self, folded: Backbone, dtype: torch.dtype) -> None:
-        super().__init__()
-        folded.body = to_mkldnn(folded.body, dtype)
-        self.inner = folded
-        self.dtype = dtype
-
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """(B, 3, H, W) uint8 -> (B, 512, h, w) dense features in `dtype`."""
-        x = self.inner.normalize(images).to_mkldnn(self.dtype)
-        return self.inner.features(x).to_dense()
-
-
-class PackedLinear(nn.Module):
-    """Inference-only bf16 linear layer with its weight reordered once for oneDNN.
-
-    F.linear repacks the weight matrix on every call; at ACT's batch-1 sizes the packed
-    kernel gives the same numbers in 65-80 % of the CPU time (302x512x3200: 0.88 against
-    1.37 ms, 1 thread, torch 2.14). It uses torch.ops.mkldnn, the ops torch's own
-    inductor freezing emits; `pack_linears` checks they exist and agree with F.linear.
-    """
-
-    def __init__(self, linear: nn.Linear) -> None:
-        super().__init__()
-        self.register_buffer("weight", torch.ops.mkldnn._reorder_linear_weight(linear.weight.detach()))
-        self.register_buffer("bias", None if linear.bias is None else linear.bias.detach())
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.ops.mkldnn._linear_pointwise(x, self.weight, self.bias, "none", [], "")
-
-
-def pack_linears(model: nn.Module) -> None:
-    """Replace every bf16 nn.Linear of `model` by a PackedLinear, in place, when torch can."""
-    probe = nn.Linear(64, 32).to(torch.bfloat16)
-    x = torch.randn(3, 64, dtype=torch.bfloat16)
-    try:
-        agrees = torch.equal(PackedLinear(probe)(x), F.linear(x, probe.weight, probe.bias))
-    except (AttributeError, RuntimeError) as err:  # a torch build without these oneDNN ops
-        log.info("keeping unpacked linear layers: %s", err)
-        return
-    if not agrees:
-        log.info("keeping unpacked linear layers: packed results differ on this torch build")
-        return
-    for parent in list(model.modules()):
-        for name, child in parent.named_children():
-            if type(child) is nn.Linear and child.weight.dtype == torch.bfloat16:
-                setattr(parent, name, PackedLinear(child))
-
-
-def inference_model(model: ACT, device: str, precision: str) -> ACT:
-    """A frozen eval-mode copy of `model` for fast batch-1 inference on `device`."""
-    model = copy.deepcopy(model).eval()
-    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
-    if model.vae_encoder is not None:
-        model.vae_encoder = None  # z = 0 at inference: the CVAE encoder is never run
-    if model.backbone is not None:
-        model.backbone = fold_backbone(model.backbone)  # in fp32, before any cast
-    model = model.to(dtype)
-    for p in model.parameters():
-        p.requires_grad_(False)
-    if model.backbone is not None:
-        # the uint8 -> float normalization runs in fp32; the body casts its input
-        model.backbone.pixel_scale = model.backbone.pixel_scale.float()
-        model.backbone.pixel_shift = model.backbone.pixel_shift.float()
-        model.backbone.channels_last = False  # oneDNN tensors carry their own layout
-        if torch.device(device).type == "cpu" and torch.backends.mkldnn.is_available():
-            model.backbone = OneDNNBackbone(model.backbone, dtype)
-    model = model.to(device)
-    if precision == "bf16" and torch.device(device).type == "cpu" and torch.backends.mkldnn.is_available():
-        pack_linears(model)
-    return model
-
 
 class ACTPolicy:
     """ACT behind the Policy interface (docs/ARCHITECTURE.md, "Policy").

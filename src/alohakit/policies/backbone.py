@@ -1,11 +1,12 @@
 """ResNet18 image backbone with frozen batch norm folded into the convolutions.
 
 ACT uses torchvision's ResNet18 up to layer4 (stride 32) with frozen batch-norm statistics
-(REFERENCE section 3). A frozen batch norm is a fixed per-channel affine map y = s*x + t,
-so conv followed by it equals one convolution with weight W*s and bias t. We compute W*s
-on the fly (the conv weight still trains, so the fold cannot be done once), which replaces
-a pass of multiply/add over every activation map (0.38 s per training step at 480x640 in
-LeRobot, REFERENCE section 3) by a multiply over the 11M weights. The module tree and
+(tonyzhaozh/act detr/models/backbone.py, ``FrozenBatchNorm2d``). A frozen batch norm is a
+fixed per-channel affine map y = s*x + t, so conv followed by it equals one convolution
+with weight W*s and bias t. We compute W*s on the fly (the conv weight still trains, so
+the fold cannot be done once), which replaces a pass of multiply/add over every
+activation map, the largest tensors of a step at 480x640, by a multiply over the 11M
+weights. The module tree and
 state_dict keys stay torchvision's, so a torchvision resnet18 state dict loads directly.
 """
 
@@ -23,7 +24,8 @@ from torchvision.ops import FrozenBatchNorm2d
 
 log = logging.getLogger(__name__)
 
-# ImageNet statistics the torchvision weights were trained with (REFERENCE section 3).
+# ImageNet statistics the torchvision weights were trained with (tonyzhaozh/act policy.py
+# normalizes with the same ``transforms.Normalize``).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 BACKBONE_CHANNELS = 512  # layer4 output channels of ResNet18

@@ -8,6 +8,8 @@ config.json, so a checkpoint is always rebuilt with its own architecture (nanoGP
 from __future__ import annotations
 
 import dataclasses
+import types
+import typing
 from dataclasses import dataclass
 from typing import Any
 
@@ -15,12 +17,17 @@ from alohakit.robot import ACTION_DIM, STATE_DIM
 
 DECODER_OUTPUT_LAYERS = ("last", "first")
 
+#: Arithmetic precisions of training (bf16 autocast) and inference (bf16 weights).
+PRECISIONS = ("fp32", "bf16")
+
 
 @dataclass
 class ACTConfig:
-    """Hyperparameters of the ACT policy (paper Sec. IV, REFERENCE section 3).
+    """Hyperparameters of the ACT policy (Zhao et al. 2023, Section IV and the appendix's
+    hyperparameter table; tonyzhaozh/act imitate_episodes.py for the values the paper
+    leaves out).
 
-    The defaults are the paper's Table (the `paper` preset) with the sim's `top` camera.
+    The defaults are the paper's table (the `paper` preset) with the sim's `top` camera.
 
     Attributes:
         cameras: Camera names fed to the backbone, in this order. Empty for a state-only
@@ -30,7 +37,8 @@ class ACTConfig:
         action_dim: Size of one action (14, the same layout as qpos).
         env_state_dim: Size of the privileged env_state vector given to the model as one
             extra encoder token (the `state` preset); 0 disables it. Sim object poses:
-            7 for transfer cube, 14 for insertion (REFERENCE section 1).
+            7 for transfer cube, 14 for insertion (tonyzhaozh/act sim_env.py,
+            ``get_env_state``).
         chunk_size: k, the number of future actions predicted per query (paper: 100).
         d_model: Transformer hidden size (paper: 512).
         n_heads: Attention heads (paper: 8); must divide d_model.
@@ -47,10 +55,13 @@ class ACTConfig:
         decoder_output_layer: Which decoder layer feeds the action head. "last" is the
             correct model; "first" reproduces the original code, which builds dec_layers
             layers but reads the first one's output, so layers 2.. get no gradient
-            (REFERENCE section 3, "The decoder bug").
+            (tonyzhaozh/act detr/models/detr_vae.py takes ``hs[0]`` of the decoder's
+            stacked outputs; LeRobot's lerobot/policies/act/configuration_act.py documents
+            it at ``n_decoder_layers``).
         backbone_weights: Optional path to a local torchvision resnet18 state dict
-            (.pth/.pt or .safetensors). None trains the backbone from scratch (ImageNet
-            weights cannot be downloaded here, REFERENCE section 3).
+            (.pth/.pt or .safetensors). None trains the backbone from scratch (the
+            original starts from torchvision's ImageNet weights, which cannot be
+            downloaded here).
         lr: AdamW learning rate of the transformer and heads (paper: 1e-5).
         lr_backbone: AdamW learning rate of the ResNet18 backbone (original: 1e-5).
         weight_decay: AdamW weight decay (original: 1e-4).
@@ -155,13 +166,13 @@ class ACTConfig:
         return cls(**data)
 
 
-# Each preset lists only what differs from the dataclass defaults (the paper's Table).
+# Each preset lists only what differs from the dataclass defaults (the paper's table).
 PRESETS: dict[str, dict[str, Any]] = {
-    # Paper Table (REFERENCE section 3); the paper's real rig has 4 cameras, the sim uses top.
+    # The paper's hyperparameter table; the paper's real rig has 4 cameras, the sim uses top.
     "paper": {},
-    # Trains on a 2-core CPU: a batch-8 bf16 step takes 0.26-0.30 s on 2 threads
-    # (benchmarks/bench_act_speed.py; the paper preset 1.8-2.4 s), so 15 minutes are 4,226
-    # steps, which reach 74 % on Transfer Cube (benchmarks/bench_learning.py cpu).
+    # Small enough to train on a 2-core CPU in minutes rather than days: quarter-size
+    # images, half the width, fewer layers. benchmarks/bench_act_speed.py measures its step
+    # time and benchmarks/bench_learning.py (preset cpu) the success it reaches.
     "cpu": {
         "image_size": (120, 160),
         "d_model": 256,
@@ -207,3 +218,54 @@ def make_config(preset: str, **overrides: Any) -> ACTConfig:
     if preset not in PRESETS:
         raise ValueError(f"unknown ACT preset {preset!r}; choose one of {sorted(PRESETS)}")
     return ACTConfig.from_dict({**PRESETS[preset], **overrides})
+
+
+_TRUE, _FALSE = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """The text of a ``--set FIELD=VALUE`` option -> (field, value of the field's type).
+
+    The value is coerced from the field's annotation: ``tuple[str, ...]`` from a
+    comma-separated list, ``tuple[int, int]`` from ``240,320`` or ``240x320``, ``bool`` from
+    true/false (1/0, yes/no, on/off), ``X | None`` from ``none`` or nothing.
+
+    Raises:
+        ValueError: unknown field (listing the valid ones) or a value of the wrong type,
+            naming the field and its type.
+    """
+    hints = typing.get_type_hints(ACTConfig)
+    name, sep, raw = text.partition("=")
+    name = name.strip()
+    if not sep or name not in hints:
+        raise ValueError(f"--set {text!r}: expected FIELD=VALUE with FIELD one of {sorted(hints)}")
+    hint = hints[name]
+    try:
+        return name, _coerce(hint, raw)
+    except ValueError as e:
+        raise ValueError(f"--set {text!r}: {name} is {_type_name(hint)}: {e}") from e
+
+
+def _type_name(hint: Any) -> str:
+    return hint.__name__ if isinstance(hint, type) else str(hint)
+
+
+def _coerce(hint: Any, raw: str) -> Any:
+    """``raw`` as a value of the type ``hint`` (one of the types ACTConfig's fields have)."""
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) is tuple:
+        if args[0] is int:
+            return tuple(int(x) for x in raw.replace("x", ",").split(","))
+        return tuple(x.strip() for x in raw.split(",") if x.strip())
+    if typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in args:
+        if raw.lower() in ("", "none"):
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _coerce(inner, raw)
+    if hint is bool:
+        if raw.lower() not in _TRUE | _FALSE:
+            raise ValueError(f"{raw!r} is not true/false")
+        return raw.lower() in _TRUE
+    if hint in (int, float):
+        return hint(raw)
+    return raw

@@ -1,8 +1,8 @@
-"""Dropout with a cheaper mask, for CPU training speed (issue 4, part 8).
+"""Dropout with a cheaper mask, for CPU training speed.
 
-Mask generation is 8-10 % of a LeRobot ACT training step on our CPU (REFERENCE section 3):
-`bernoulli_` draws one random number per element, and mixed-dtype multiplies by a bool
-mask are not vectorized. Here one 64-bit draw of torch's default generator gives four
+Mask generation is a visible share of an ACT training step on a CPU: `bernoulli_` (what
+nn.Dropout runs) draws one random number per element, and mixed-dtype multiplies by a
+bool mask are not vectorized. Here one 64-bit draw of torch's default generator gives four
 16-bit (or two 32-bit) lanes; a few in-place integer ops turn each lane into the bit
 pattern of 1.0 or 0.0 in the activation's own dtype, so the mask multiply is a plain
 same-dtype product. `random_()` on int64 fills bits 0..62 uniformly; each lane keeps its

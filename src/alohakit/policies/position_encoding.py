@@ -1,9 +1,11 @@
-"""Fixed sinusoidal position embeddings of ACT (REFERENCE section 3).
+"""Fixed sinusoidal position embeddings of ACT (tonyzhaozh/act detr/models/detr_vae.py,
+``get_sinusoid_encoding_table``, and detr/models/position_encoding.py,
+``PositionEmbeddingSine``, from DETR).
 
 Both tables depend only on shapes, so the modules compute them once and keep them as
-non-persistent buffers (the public implementations recompute the 2-D table every forward;
-REFERENCE section 3 lists it among the avoidable costs). Non-persistent keeps them out of
-checkpoints.
+non-persistent buffers (the public implementations, and LeRobot's
+lerobot/policies/act/modeling_act.py ``ACTSinusoidalPositionEmbedding2d``, recompute the
+2-D table in every forward). Non-persistent keeps them out of checkpoints.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Temporal ensembling of overlapping action chunks (paper Sec. IV-C, REFERENCE section 3).
+"""Temporal ensembling of overlapping action chunks (Zhao et al. 2023, Section IV-A;
+tonyzhaozh/act imitate_episodes.py, ``temporal_agg``).
 
 Queried every step, the policy has predicted step t in every chunk from steps
 s = max(0, t-k+1) .. t. The executed action is their weighted mean with weights

@@ -1,10 +1,12 @@
 """DETR-style transformer encoder and decoder, batch first, on scaled_dot_product_attention.
 
-The layers are those of DETR/ACT (REFERENCE section 3): position embeddings are added to
-queries and keys (never values) in every layer, ReLU feed-forward, dropout, post-norm by
-default or pre-norm. Attention runs batch first through `F.scaled_dot_product_attention`,
-so PyTorch picks its fused kernels; nn.MultiheadAttention in the sequence-first layout of
-the public code always materialises the weights (REFERENCE section 3).
+The layers are those of DETR/ACT (tonyzhaozh/act detr/models/transformer.py, from DETR's
+models/transformer.py): position embeddings are added to queries and keys (never values)
+in every layer, ReLU feed-forward, dropout, post-norm by default or pre-norm. Attention
+runs batch first through `F.scaled_dot_product_attention`, so PyTorch picks its fused
+kernels; nn.MultiheadAttention in the sequence-first layout of the public code
+materialises the attention weights when asked for them, as that code does
+(``need_weights`` defaults to True; PyTorch docs, torch.nn.MultiheadAttention).
 """
 
 from __future__ import annotations
@@ -63,8 +65,7 @@ class Attention(nn.Module):
 
         For training on CPU this beats F.scaled_dot_product_attention: with dropout it takes
         its math path, which upcasts bf16 to fp32, and its fused backward is slow in bf16
-        (fwd+bwd at 8x8 heads x 302 tokens, bf16, 1 thread CPU time, torch 2.14: 156 ms
-        against 59 ms with dropout, 72 against 44 ms without).
+        (benchmarks/bench_act_speed.py times the training step).
         """
         scores = (q * q.shape[-1] ** -0.5) @ k.transpose(-2, -1)  # (B, h, Lq, Lk)
         if key_pad is not None:
@@ -169,8 +170,8 @@ class Decoder(nn.Module):
         layers: The decoder layers.
         d_model: Model width.
         output_layer: "last" feeds the last layer's output to the head (the correct model);
-            "first" reads the first layer's output as the original ACT code does (REFERENCE
-            section 3, "The decoder bug"). With "first" the later layers cannot influence
+            "first" reads the first layer's output as the original ACT code does
+            (tonyzhaozh/act detr/models/detr_vae.py, ``hs[0]``; see ACTConfig). With "first" the later layers cannot influence
             the output, so they are not run: they keep their parameters (the original's
             parameter count) and get no gradient, exactly as in the original.
     """

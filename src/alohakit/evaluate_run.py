@@ -1,0 +1,149 @@
+"""Evaluating a run directory as ``alohakit eval`` does: the policy of a checkpoint, rollouts
+on seeds disjoint from its training data, at its recorded image size, into a results JSON
+beside it. ``alohakit demo`` and benchmarks/bench_learning.py call `run_eval` too.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from alohakit.evaluate import DEFAULT_EVAL_SEED, RigSpec, evaluate, rollout_seeds
+from alohakit.metrics import Rollout
+from alohakit.sim.spec import SimSpec
+
+#: Camera size of the videos of a policy that reads no camera.
+DEFAULT_VIDEO_SIZE = (240, 320)
+
+
+def mode_name(temporal_ensemble: float | None, query_every: int | None) -> str:
+    """A short label of the inference mode, for file names and tables."""
+    if temporal_ensemble is not None:
+        return f"te{temporal_ensemble:g}"
+    return "chunked" if query_every is None else f"every{query_every}"
+
+
+def training_data(run) -> tuple[str | None, tuple[int, int] | None, list[int]]:
+    """Task, recorded image size (of the policy's first camera) and seeds of a run's
+    episodes (a `RunInfo`), as far as the data folder still says."""
+    from alohakit.data.hdf5 import EpisodeFile
+
+    data = run.data
+    seeds = [s for key in ("train_seeds", "val_seeds") for s in (data.get(key) or []) if s is not None]
+    episodes = [*(data.get("train_episodes") or []), *(data.get("val_episodes") or [])]
+    first = Path(data.get("dir", "")) / episodes[0] if episodes else None
+    if first is None or not first.is_file():
+        return None, None, seeds
+    with EpisodeFile(first) as f:
+        task = f.attrs.get("task")
+        size = f.image(run.act.cameras[0], 0).shape[:2] if run.act.cameras else None
+    return (str(task) if task else None), size, seeds
+
+
+def _pick_task(run_dir, task: str | None, data_task: str | None, rig: str | None) -> str:
+    if task is None:
+        if data_task is None:
+            raise ValueError(f"{run_dir}: the training episodes do not name their task; pass --task")
+        return data_task
+    if data_task is not None and task != data_task and rig is None:
+        raise ValueError(f"--task {task} but {run_dir} was trained on {data_task} episodes; "
+                         f"pass --task {data_task} or another run")
+    return task
+
+
+def _env_spec(act, task: str, image_size: tuple[int, int], video_size: tuple[int, int], episode_len: int,
+              rig: str | None) -> SimSpec | RigSpec:
+    """The env of the rollouts: the policy's cameras at the recorded size (the policy then
+    resizes exactly as the dataset did), or only the video's camera size without cameras."""
+    height, width = image_size if act.cameras else video_size
+    if rig is not None:
+        return RigSpec(rig, act.cameras, height, width, episode_len)
+    return SimSpec(task, act.cameras, height, width, episode_len=episode_len)
+
+
+def run_eval(
+    run_dir: str | os.PathLike,
+    *,
+    task: str | None = None,
+    episodes: int = 50,
+    seed: int = DEFAULT_EVAL_SEED,
+    checkpoint: str = "best",
+    temporal_ensemble: float | None = None,
+    query_every: int | None = None,
+    videos: int = 1,
+    video_size: tuple[int, int] = DEFAULT_VIDEO_SIZE,
+    workers: int = 1,
+    out: str | os.PathLike | None = None,
+    episode_len: int = 400,
+    device: str = "cpu",
+    precision: str = "fp32",
+    rig: str | None = None,
+    progress: Callable[[Rollout], None] | None = None,
+    judge: Callable[[Rollout], bool] | None = None,
+) -> dict[str, Any]:
+    """Evaluate a run and write the results JSON (default RUN/eval_<checkpoint>_<mode>.json,
+    videos in a folder of the same name).
+
+    ``progress`` and ``judge`` are those of `alohakit.evaluate.evaluate`; on the robot
+    (``rig``), ``judge`` gives the operator's verdict.
+
+    Returns:
+        The results dict (with ``results_path`` added).
+
+    Raises:
+        ValueError: not a run, a task other than the run's, seeds of its training data.
+    """
+    from alohakit import metrics
+    from alohakit.checkpoint import eval_results_name, load_policy, load_run
+
+    run = load_run(run_dir)
+    data_task, data_size, training_seeds = training_data(run)
+    task = _pick_task(run_dir, task, data_task, rig)
+    seeds = rollout_seeds(seed, episodes, training_seeds)
+    spec = _env_spec(run.act, task, data_size or run.act.image_size, video_size, episode_len, rig)
+    cams, (height, width) = spec.cameras, (spec.height, spec.width)
+    factory = functools.partial(load_policy, str(run_dir), checkpoint=checkpoint,
+                                temporal_ensemble_m=temporal_ensemble, query_every=query_every,
+                                device=device, precision=precision)
+    mode = mode_name(temporal_ensemble, query_every)
+    out = Path(out) if out is not None else Path(run_dir) / eval_results_name(checkpoint, mode)
+    rollouts = evaluate(factory, spec, seeds, workers=workers, video_dir=out.with_suffix("") if videos else None,
+                        videos=videos, progress=progress, judge=judge)
+    settings = {
+        "run": str(run_dir), "checkpoint": checkpoint, "mode": mode, "temporal_ensemble_m": temporal_ensemble,
+        "query_every": query_every, "chunk_size": run.act.chunk_size, "seeds": [seeds[0], seeds[-1]],
+        "episode_len": episode_len, "cameras": list(cams), "image_size": [height, width], "workers": workers,
+        "device": device, "precision": precision, "rig": rig,
+    }
+    results = metrics.results_dict(task, rollouts, settings)
+    metrics.write_results(out, results)
+    results["results_path"] = str(out)
+    return results
+
+
+def format_summary(results: dict[str, Any]) -> str:
+    """The results as a few lines for the terminal."""
+    low, high = results["success_ci95"]
+    stages = ", ".join(f"{name} {100 * v:.0f}%" for name, v in results["stages"].items()) or "none (real robot)"
+    lat = results["latency_ms"]
+    lines = [
+        f"{results['task']} ({results['settings']['mode']}, {results['settings']['checkpoint']} checkpoint): "
+        f"success {results['successes']}/{results['episodes']} = {100 * results['success_rate']:.0f}% "
+        f"(95% CI {100 * low:.0f}-{100 * high:.0f}%)",
+        f"stages: {stages}; mean return {results['mean_return']:.1f}",
+        f"policy latency per step: mean {lat['mean']:.2f} ms, p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms",
+    ]
+    lines += [f"video: {v}" for v in results["videos"]]
+    lines.append(f"results: {results['results_path']}")
+    return "\n".join(lines)
+
+
+def rollout_line(number: int, total: int, r: Rollout) -> str:
+    """One finished rollout as a progress line."""
+    from alohakit.robot import MAX_REWARD
+
+    return (f"rollout {number}/{total} (seed {r.seed}): stage {r.max_reward}/{MAX_REWARD}"
+            f"{' success' if r.success else ''}")
