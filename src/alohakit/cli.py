@@ -84,8 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(_load(args.verb).run(args) or EXIT_OK)
-    except KeyboardInterrupt:
-        print(f"\nalohakit {args.verb}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        # A verb that stopped cleanly says where it stopped and how to go on.
+        print(f"\nalohakit {args.verb}: interrupted" + (f": {exc}" if str(exc) else ""), file=sys.stderr)
         return EXIT_INTERRUPTED
     except Exception as exc:
         # One line naming what and where (our errors say how to fix), not a traceback; set

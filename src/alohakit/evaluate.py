@@ -302,14 +302,8 @@ def evaluate(
         raise ValueError(f"workers must be >= 1, got {workers}")
     if isinstance(spec, RigSpec) and workers != 1:
         raise ValueError(f"the real robot ({spec.rig}) runs one rollout at a time; use --workers 1")
-    if videos > 0:
-        if video_dir is None:
-            raise ValueError("videos > 0 needs a video_dir")
-        Path(video_dir).mkdir(parents=True, exist_ok=True)
     cams = spec.cameras or tuple(video_cameras)
-    paths = [
-        str(Path(video_dir) / f"rollout_{seed}.mp4") if i < videos else None for i, seed in enumerate(seeds)
-    ]
+    paths = _video_paths(seeds, video_dir, videos)
     workers = min(workers, len(seeds))
     results: list[Rollout] = []
     tasks = (_serial(policy_factory, spec, cams, seeds, paths) if workers == 1
@@ -323,6 +317,15 @@ def evaluate(
             progress(result)
         results.append(result)
     return results
+
+
+def _video_paths(seeds: list[int], video_dir: str | Path | None, videos: int) -> list[str | None]:
+    """The video file of each rollout, None for those without one (the folder is made)."""
+    if videos > 0:
+        if video_dir is None:
+            raise ValueError("videos > 0 needs a video_dir")
+        Path(video_dir).mkdir(parents=True, exist_ok=True)
+    return [str(Path(video_dir) / f"rollout_{seed}.mp4") if i < videos else None for i, seed in enumerate(seeds)]
 
 
 def _serial(policy_factory, spec, cams, seeds, paths):
