@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from alohakit.policies.baseline_configs import load_baseline, make_baseline_config, save_baseline
-from alohakit.policies.bet import BeTPolicy, bet_loss, build_bet
+from alohakit.policies.baselines.configs import load_baseline, make_baseline_config, save_baseline
+from alohakit.policies.baselines.bet import BeTPolicy, bet_loss, build_bet
 
 STATS = {"qpos": {"mean": [0.0] * 14, "std": [1.0] * 14}, "action": {"mean": [0.2] * 14, "std": [1.5] * 14}}
 CAMS = ("top", "left_wrist", "right_wrist", "angle")

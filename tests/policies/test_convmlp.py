@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from alohakit.policies.base import Policy
-from alohakit.policies.baseline_configs import load_baseline, make_baseline_config, save_baseline
-from alohakit.policies.convmlp import ConvMLPPolicy, build_convmlp, convmlp_loss
+from alohakit.policies.baselines.configs import load_baseline, make_baseline_config, save_baseline
+from alohakit.policies.baselines.convmlp import ConvMLPPolicy, build_convmlp, convmlp_loss
 
 CAMERAS = ("top", "left_wrist", "right_wrist", "angle")
 STATS = {"qpos": {"mean": [0.1] * 14, "std": [2.0] * 14}, "action": {"mean": [0.5] * 14, "std": [3.0] * 14}}

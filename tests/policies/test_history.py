@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from alohakit.data.dataset import ChunkDataset, compute_dataset_stats
-from alohakit.policies.history import HistoryDataset, ObservationHistory, history_steps
+from alohakit.policies.baselines.history import HistoryDataset, ObservationHistory, history_steps
 
 
 def test_history_steps_clamp_to_the_episode_start_and_flag_it():

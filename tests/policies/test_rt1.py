@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from alohakit.policies.baseline_configs import load_baseline, make_baseline_config, save_baseline
-from alohakit.policies.rt1 import RT1Policy, build_rt1, rt1_loss
+from alohakit.policies.baselines.configs import load_baseline, make_baseline_config, save_baseline
+from alohakit.policies.baselines.rt1 import RT1Policy, build_rt1, rt1_loss
 
 STATS = {"qpos": {"mean": [0.0] * 14, "std": [1.0] * 14}, "action": {"mean": [0.0] * 14, "std": [1.0] * 14}}
 CAMS = ("top", "left_wrist", "right_wrist", "angle")

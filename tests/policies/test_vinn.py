@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from alohakit.policies.baseline_configs import load_baseline, make_baseline_config, save_baseline
-from alohakit.policies.byol import build_byol, byol_loss, byol_optimizer
-from alohakit.policies.vinn import VINNPolicy, build_vinn, vinn_loss
+from alohakit.policies.baselines.configs import load_baseline, make_baseline_config, save_baseline
+from alohakit.policies.baselines.byol import build_byol, byol_loss, byol_optimizer
+from alohakit.policies.baselines.vinn import VINNPolicy, build_vinn, vinn_loss
 
 STATS = {"qpos": {"mean": [0.0] * 14, "std": [1.0] * 14}, "action": {"mean": [1.0] * 14, "std": [2.0] * 14}}
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from alohakit.data.dataset import decode_frame
+from alohakit.data.frames import decode_frame
 from alohakit.policies.temporal_ensemble import TemporalEnsembler
 
 

@@ -320,11 +320,11 @@ def make_baseline_config(name: str, preset: str, **overrides: Any) -> BaselineCo
 
 # name -> "module:builder"; imported lazily so that configs never import the models.
 BUILDERS = {
-    "convmlp": "alohakit.policies.convmlp:build_convmlp",
-    "vinn": "alohakit.policies.vinn:build_vinn",
-    "bet": "alohakit.policies.bet:build_bet",
-    "rt1": "alohakit.policies.rt1:build_rt1",
-    "byol": "alohakit.policies.byol:build_byol",
+    "convmlp": "alohakit.policies.baselines.convmlp:build_convmlp",
+    "vinn": "alohakit.policies.baselines.vinn:build_vinn",
+    "bet": "alohakit.policies.baselines.bet:build_bet",
+    "rt1": "alohakit.policies.baselines.rt1:build_rt1",
+    "byol": "alohakit.policies.baselines.byol:build_byol",
 }
 
 

@@ -18,9 +18,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from alohakit.policies.baseline_configs import BeTConfig
-from alohakit.policies.byol import ImageEncoder, frozen
-from alohakit.policies.history import ObservationHistory, ObsPreprocessor
+from alohakit.policies.baselines.configs import BeTConfig
+from alohakit.policies.baselines.byol import ImageEncoder, frozen
+from alohakit.policies.baselines.history import ObservationHistory, ObsPreprocessor
 
 
 def causal_mask(n: int, device: torch.device) -> torch.Tensor:

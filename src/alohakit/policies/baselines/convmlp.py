@@ -15,8 +15,8 @@ import torch
 from torch import nn
 
 from alohakit.policies.backbone import BACKBONE_CHANNELS, build_backbone, feature_size
-from alohakit.policies.baseline_configs import ConvMLPConfig
-from alohakit.policies.history import ChunkPolicy
+from alohakit.policies.baselines.configs import ConvMLPConfig
+from alohakit.policies.baselines.history import ChunkPolicy
 
 
 def reducer(channels: tuple[int, ...]) -> nn.Sequential:

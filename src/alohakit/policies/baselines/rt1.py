@@ -22,8 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from alohakit.policies.baseline_configs import RT1Config
-from alohakit.policies.history import ObservationHistory, ObsPreprocessor
+from alohakit.policies.baselines.configs import RT1Config
+from alohakit.policies.baselines.history import ObservationHistory, ObsPreprocessor
 
 
 class InstructionFiLM(nn.Module):

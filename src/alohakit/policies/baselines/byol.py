@@ -18,7 +18,7 @@ import torchvision.transforms as T
 from torch import nn
 
 from alohakit.policies.backbone import BACKBONE_CHANNELS, IMAGENET_MEAN, IMAGENET_STD, Backbone, build_backbone
-from alohakit.policies.baseline_configs import BYOLConfig
+from alohakit.policies.baselines.configs import BYOLConfig
 
 FEATURE_DIM = BACKBONE_CHANNELS  # 512 features per camera image
 

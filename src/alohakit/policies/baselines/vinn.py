@@ -1,7 +1,7 @@
 """VINN: k nearest training frames by BYOL features, a weighted average of their actions.
 
 The paper's non-parametric baseline (Sec. VI; the paper, Appendix, Table VI): the
-BYOL-fine-tuned ResNet18 (`alohakit.policies.byol`) embeds every training frame; a query
+BYOL-fine-tuned ResNet18 (`alohakit.policies.baselines.byol`) embeds every training frame; a query
 retrieves the k training frames nearest to it and returns the average of their actions
 (or of their next chunk_size actions: the chunked variant of the paper's Figure 8a),
 weighted by softmax(-distance) as VINN does. The distance is Euclidean over the key
@@ -19,10 +19,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from alohakit.policies.baseline_configs import VINNConfig
-from alohakit.policies.byol import ImageEncoder, frozen
-from alohakit.policies.convmlp import chunk_l1_loss
-from alohakit.policies.history import ChunkPolicy
+from alohakit.policies.baselines.configs import VINNConfig
+from alohakit.policies.baselines.byol import ImageEncoder, frozen
+from alohakit.policies.baselines.convmlp import chunk_l1_loss
+from alohakit.policies.baselines.history import ChunkPolicy
 
 MEMORY = ("mem_features", "mem_qpos", "mem_action", "mem_is_pad")
 
