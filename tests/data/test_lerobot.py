@@ -10,11 +10,11 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from alohakit.data import lerobot_format as fmt
+from alohakit.data.lerobot import format as fmt
 from alohakit.data.episode import Episode
 from alohakit.data.hdf5 import EpisodeFormatError, read_episode, write_episode
 from alohakit.data.lerobot import convert, open_episodes
-from alohakit.data.lerobot_reader import LeRobotEpisode
+from alohakit.data.lerobot.reader import LeRobotEpisode
 
 T, H, W = 30, 48, 64
 
@@ -177,7 +177,7 @@ def test_reads_v21_layout(folders, tmp_path):
     (old / "data/chunk-000").mkdir(parents=True)
     vdir = old / "videos/chunk-000/observation.images.top"
     vdir.mkdir(parents=True)
-    from alohakit.data.lerobot_writer import _VideoFile
+    from alohakit.data.lerobot.writer import _VideoFile
 
     for i in range(3):
         pq.write_table(data.slice(i * T, T), old / f"data/chunk-000/episode_{i:06d}.parquet")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from alohakit.data import lerobot_format as fmt
+from alohakit.data.lerobot import format as fmt
 from alohakit.data.hdf5 import EpisodeFormatError
 
 
@@ -24,7 +24,7 @@ def read_rows(episode) -> dict[str, np.ndarray | None]:
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
-    from alohakit.data.lerobot_reader import _io_errors
+    from alohakit.data.lerobot.reader import _io_errors
 
     path, index, length = episode.path, episode.row["episode_index"], episode.length
     present = [k for k in fmt.ARRAY_FEATURES if k in episode.folder.features]
@@ -87,7 +87,7 @@ class EpisodeVideo:
 
     def frames(self, t0: int, n: int) -> np.ndarray:
         """(n, H, W, 3) uint8 frames from step t0 on."""
-        from alohakit.data.lerobot_reader import _io_errors
+        from alohakit.data.lerobot.reader import _io_errors
 
         try:
             return self._decode(t0, n)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from alohakit.data import lerobot_format as fmt
+from alohakit.data.lerobot import format as fmt
 from alohakit.robot import FPS
 
 

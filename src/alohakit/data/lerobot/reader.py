@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from alohakit.data import lerobot_format as fmt
+from alohakit.data.lerobot import format as fmt
 from alohakit.data.episode import Episode
 from alohakit.data.hdf5 import EpisodeFormatError
 from alohakit.robot import STATE_DIM
@@ -236,7 +236,7 @@ class LeRobotEpisode:
 
     def _load(self) -> dict[str, np.ndarray | None]:
         if self._arrays is None:
-            from alohakit.data.lerobot_video import read_rows
+            from alohakit.data.lerobot.video import read_rows
 
             self._arrays = read_rows(self)
         return self._arrays
@@ -256,7 +256,7 @@ class LeRobotEpisode:
         return self._decoder(cam).frames(0, self.length)
 
     def _decoder(self, cam: str):
-        from alohakit.data.lerobot_video import EpisodeVideo
+        from alohakit.data.lerobot.video import EpisodeVideo
 
         if self._pid != os.getpid():
             self._decoders, self._pid = {}, os.getpid()

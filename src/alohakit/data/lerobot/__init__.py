@@ -2,6 +2,10 @@
 HDF5 folder (``*.hdf5`` files) or a LeRobot dataset folder (``meta/info.json``, v3.0 or
 v2.1) and returns one reader per episode, each with ``EpisodeFile``'s interface; and
 ``convert`` turns one format into the other, streaming one episode at a time.
+
+Modules: ``format`` (the v3.0/v2.1 schema: paths, features, info.json), ``reader``
+(``LeRobotFolder``, ``LeRobotEpisode``), ``video`` (frame decoding), ``writer``
+(``LeRobotWriter``, v3.0).
 """
 
 from __future__ import annotations
@@ -10,8 +14,10 @@ import os
 import re
 from pathlib import Path
 
-from alohakit.data import lerobot_format as fmt
 from alohakit.data.hdf5 import EpisodeFile, write_episode
+from alohakit.data.lerobot import format as fmt
+
+__all__ = ["convert", "hdf5_files", "is_lerobot_dir", "open_episodes"]
 
 
 def is_lerobot_dir(folder: str | os.PathLike) -> bool:
@@ -38,7 +44,7 @@ def open_episodes(folder: str | os.PathLike) -> list:
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: no such folder")
     if is_lerobot_dir(folder):
-        from alohakit.data.lerobot_reader import LeRobotFolder
+        from alohakit.data.lerobot.reader import LeRobotFolder
 
         dataset = LeRobotFolder(folder)
         return [dataset.episode(i) for i in range(len(dataset))]
@@ -75,7 +81,7 @@ def convert(src: str | os.PathLike, out: str | os.PathLike, to: str, progress: b
         raise FileExistsError(f"{out} exists and is not empty; choose a new output folder")
     bar = tqdm(readers, desc=f"converting to {to}", unit="episode", disable=not progress)
     if to == "lerobot":
-        from alohakit.data.lerobot_writer import LeRobotWriter
+        from alohakit.data.lerobot.writer import LeRobotWriter
 
         with LeRobotWriter(out) as writer:
             for reader in bar:
