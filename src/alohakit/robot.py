@@ -1,8 +1,9 @@
 """The bimanual ALOHA robot: joint names, the 14-d state/action layout, start pose, timing,
 and the gripper calibration maths shared by the sim and the real robot.
 
-Facts from REFERENCE.md section 1 (sim) and section 4 (hardware). The gripper constants
-here are the original ALOHA build's; a real rig reads its own from its rig file
+The layout and constants are those of the original code (tonyzhaozh/act ``constants.py``
+for the sim, tonyzhaozh/aloha ``aloha_scripts/constants.py`` for the robot). The gripper
+constants here are the original ALOHA build's; a real rig reads its own from its rig file
 (hardware/rig.py), so these are defaults, not truths.
 """
 
@@ -14,7 +15,7 @@ import numpy as np
 
 ARMS = ("left", "right")
 ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
-#: Per arm: 6 arm joints then the gripper. Left arm first (REFERENCE section 1).
+#: Per arm: 6 arm joints then the gripper. Left arm first (the original datasets' order).
 STATE_NAMES = tuple(f"{arm}_{joint}" for arm in ARMS for joint in (*ARM_JOINTS, "gripper"))
 STATE_DIM = len(STATE_NAMES)  # 14
 ACTION_DIM = STATE_DIM  # actions use the same layout as qpos
@@ -59,7 +60,7 @@ class GripperCalibration:
         return self.open - self.close
 
 
-# Original ALOHA build (REFERENCE section 1, "Gripper constants").
+# Original ALOHA build (tonyzhaozh/aloha aloha_scripts/constants.py, MASTER_/PUPPET_GRIPPER_*).
 LEADER_GRIPPER_POSITION = GripperCalibration(open=0.02417, close=0.01244)
 LEADER_GRIPPER_JOINT = GripperCalibration(open=0.3083, close=-0.6842)
 FOLLOWER_GRIPPER_POSITION = GripperCalibration(open=0.05800, close=0.01844)
