@@ -159,11 +159,17 @@ class ACTConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ACTConfig:
         """Inverse of `to_dict`; rejects unknown keys (a typo must not pass silently)."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown ACTConfig fields {unknown}; valid fields: {sorted(known)}")
-        return cls(**data)
+        return config_from_dict(cls, data)
+
+
+def config_from_dict(cls: type, data: dict[str, Any]):
+    """A config dataclass from its JSON dict; unknown keys are an error, so a typo in a run's
+    config.json cannot pass silently (the dataclass's own checks run as usual)."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields {unknown}; valid fields: {sorted(known)}")
+    return cls(**data)
 
 
 # Each preset lists only what differs from the dataclass defaults (the paper's table).

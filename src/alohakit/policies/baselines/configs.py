@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from alohakit.robot import ACTION_DIM, STATE_DIM
+from alohakit.policies.config import config_from_dict
 
 
 @dataclass
@@ -76,11 +77,7 @@ class BaselineConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> BaselineConfig:
         """Inverse of `to_dict`; unknown keys are an error (a typo must not pass silently)."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown {cls.__name__} fields {unknown}; valid fields: {sorted(known)}")
-        return cls(**data)
+        return config_from_dict(cls, data)
 
 
 def _check_divides(cfg: BaselineConfig, field: str, by: str) -> None:
