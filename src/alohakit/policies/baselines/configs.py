@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
-from alohakit.robot import ACTION_DIM, STATE_DIM
 from alohakit.policies.config import config_from_dict
+from alohakit.robot import ACTION_DIM, STATE_DIM
 
 
 @dataclass
