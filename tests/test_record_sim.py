@@ -174,7 +174,7 @@ def test_manifest_settings_keep_their_keys():
 
 
 @pytest.mark.parametrize("options, message", [
-    (["--cameras", "topp"], "--cameras names unknown camera(s) topp; valid: left_pillar, right_pillar, top, "),
+    (["--cameras", "topp"], "--cameras includes unknown camera(s) topp; valid: left_pillar, right_pillar, top, "),
     (["--episodes", "0"], "--episodes must be at least 1, got 0"),
     (["--height", "0"], "--height must be at least 1 pixel, got 0"),
     (["--episode-len", "0"], "--episode-len must be at least 1 step, got 0"),

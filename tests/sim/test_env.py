@@ -101,7 +101,7 @@ def test_bad_actions_and_arguments(joint_env, mocap_env):
 
 @pytest.mark.parametrize("fields, message", [
     ({"task": "stack_cubes"}, "^task names no sim task: 'stack_cubes'; valid: transfer_cube, insertion$"),
-    ({"cameras": ("cam_high",)}, "^cameras names unknown camera\\(s\\) cam_high; valid: left_pillar, "),
+    ({"cameras": ("cam_high",)}, "^cameras includes unknown camera\\(s\\) cam_high; valid: left_pillar, "),
     ({"cameras": "top"}, "^cameras must be a sequence of names"),
     ({"cameras": ("top", "top")}, "^cameras must be distinct"),
     ({"height": 0}, "^height must be at least 1 pixel, got 0$"),

@@ -94,7 +94,7 @@ def _checked_cameras(cameras: Any) -> tuple[str, ...]:
     cameras = tuple(cameras)
     unknown = [c for c in cameras if c not in SIM_CAMERAS]
     if unknown:
-        raise FieldError("cameras", f"names unknown camera(s) {', '.join(map(str, unknown))}; "
+        raise FieldError("cameras", f"includes unknown camera(s) {', '.join(map(str, unknown))}; "
                                     f"valid: {', '.join(SIM_CAMERAS)}")
     if len(set(cameras)) != len(cameras):
         raise FieldError("cameras", f"must be distinct, got {', '.join(cameras)}")
