@@ -13,7 +13,8 @@ def brute_force(chunks: np.ndarray, t: int, m: float) -> np.ndarray:
     weights exp(-m*i), i=0 the oldest."""
     k = chunks.shape[1]
     covering = list(range(max(0, t - k + 1), t + 1))  # oldest first
-    weights = np.exp(-m * np.arange(len(covering)))
+    exponents = -m * np.arange(len(covering))
+    weights = np.exp(exponents - exponents.max())  # the common factor cancels; no overflow
     preds = np.stack([chunks[s, t - s] for s in covering])  # (n, A)
     return (weights[:, None] * preds).sum(0) / weights.sum()
 
@@ -46,6 +47,17 @@ def test_long_episodes_stay_finite_with_large_m():
     for _ in range(2000):
         action = ens.update(chunk)
     np.testing.assert_allclose(action, 1.0)
+
+
+@pytest.mark.parametrize("m", [10.0, -10.0])
+def test_weights_beyond_float_range_still_match_the_formula(m):
+    # m * (k - 1) = 990 > 709: exp of it overflows a float64.
+    rng = np.random.default_rng(2)
+    k, length = 100, 230
+    chunks = rng.normal(size=(length, k, 3))
+    ens = TemporalEnsembler(k, 3, m)
+    for t in range(length):
+        np.testing.assert_allclose(ens.update(chunks[t]), brute_force(chunks, t, m), rtol=1e-9, atol=1e-12)
 
 
 def test_first_step_is_the_first_prediction_and_shapes_are_checked():

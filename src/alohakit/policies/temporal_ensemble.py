@@ -7,11 +7,13 @@ w_i = exp(-m * i), i = 0 the oldest prediction. Since i = s - s_oldest and the
 normalization cancels a common factor, the weight of chunk s can be taken as
 exp(-m * (s - t)) for every chunk covering t: it only depends on the chunk's age.
 
-So the ensembler keeps, for each of the next k steps, a running weighted sum of the
-predictions and the sum of their weights in a ring buffer. Each step it ages all entries
-(multiply by e^m), adds the new chunk with weight 1 and pops the current step: O(k) work
-per step instead of re-weighting up to k stored chunks, and weights stay within
-e^(|m|(k-1)) of 1, so nothing overflows however long the episode.
+So the ensembler keeps, for each of the next k steps, the weighted mean of the predictions
+so far and the log of their weight sum, in a ring buffer. Each step it ages all entries
+(adds m to the log weights), folds the new chunk in with weight 1 and pops the current
+step: O(k) work per step instead of re-weighting up to k stored chunks. Weights live in
+the log domain because e^(m(k-1)) overflows a float64 once m(k-1) > 709 (m = 10 with
+k = 100, say); the mean moves towards a new prediction by 1 / (1 + e^logW), which is
+finite for any weight.
 """
 
 from __future__ import annotations
@@ -38,15 +40,14 @@ class TemporalEnsembler:
             raise ValueError(f"TemporalEnsembler m must be a finite number, got {m!r}")
         self.chunk_size = chunk_size
         self.m = m
-        self._age_factor = math.exp(m)  # ageing one step multiplies a weight by e^m
-        self._sums = np.zeros((chunk_size, action_dim))  # (k, A) weighted sums, ring over steps
-        self._weights = np.zeros(chunk_size)  # (k,) weight sums
+        self._means = np.zeros((chunk_size, action_dim))  # (k, A) weighted means, ring over steps
+        self._log_weights = np.full(chunk_size, -np.inf)  # (k,) log of each slot's weight sum
         self._t = 0
 
     def reset(self) -> None:
         """Start a new episode."""
-        self._sums[:] = 0.0
-        self._weights[:] = 0.0
+        self._means[:] = 0.0
+        self._log_weights[:] = -np.inf
         self._t = 0
 
     def update(self, chunk: np.ndarray) -> np.ndarray:
@@ -59,17 +60,18 @@ class TemporalEnsembler:
             (A,) float64 ensembled action for step t; the ensembler then moves to t+1.
         """
         k = self.chunk_size
-        if chunk.shape != self._sums.shape:
-            raise ValueError(f"TemporalEnsembler expects chunks of shape {self._sums.shape}, got {chunk.shape}")
-        self._sums *= self._age_factor
-        self._weights *= self._age_factor
+        if chunk.shape != self._means.shape:
+            raise ValueError(f"TemporalEnsembler expects chunks of shape {self._means.shape}, got {chunk.shape}")
+        self._log_weights += self.m  # every stored prediction ages one step
         slots = (self._t + np.arange(k)) % k  # ring slot of steps t .. t+k-1
-        self._sums[slots] += chunk
-        self._weights[slots] += 1.0
+        # share of the new prediction (weight 1 = e^0) in each slot: 1 / (1 + W)
+        share = np.exp(-np.logaddexp(self._log_weights[slots], 0.0))  # (k,), 1 for an empty slot
+        self._means[slots] += share[:, None] * (chunk - self._means[slots])
+        self._log_weights[slots] = np.logaddexp(self._log_weights[slots], 0.0)
         now = self._t % k
-        action = self._sums[now] / self._weights[now]
+        action = self._means[now].copy()
         # the slot is reused for step t+k, whose first prediction comes from chunk t+1
-        self._sums[now] = 0.0
-        self._weights[now] = 0.0
+        self._means[now] = 0.0
+        self._log_weights[now] = -np.inf
         self._t += 1
         return action
