@@ -31,7 +31,8 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_model, save_model
 
-from alohakit.data.dataset import EpisodeInfo, check_episodes, compute_dataset_stats, list_episodes, scan_episodes
+from alohakit.data.dataset import EpisodeInfo, check_episodes, compute_dataset_stats, open_readers, scan_episodes
+from alohakit.data.lerobot import is_lerobot_dir
 from alohakit.data.split import split_episodes
 from alohakit.data.stats import Stats, load_stats, save_stats
 from alohakit.devices import resolve_device
@@ -61,8 +62,9 @@ class RunInfo:
     Attributes:
         act: The ACT config the weights were built with (config.json's "policy").
         train: The training config (``TrainConfig`` as a dict).
-        data: ``dir``, the train/val episode file names (``train_episodes``,
-            ``val_episodes``) and their sim seeds (``train_seeds``, ``val_seeds``; None
+        data: ``dir``, its ``format`` ("act" HDF5 files or "lerobot"), the train/val episode
+            names (``train_episodes``, ``val_episodes``: file names, or LeRobot's
+            ``episode_<index>``) and their sim seeds (``train_seeds``, ``val_seeds``; None
             for files without a seed), so evaluation can pick disjoint seeds.
         stats: Normalization stats.
     """
@@ -153,7 +155,7 @@ def _fit_to_data(act: ACTConfig, infos: list[EpisodeInfo]) -> ACTConfig:
     if len(sizes) != 1 or 0 in sizes:
         bad = next(i for i in infos if i.env_state_dim != max(sizes) or i.env_state_dim == 0)
         raise ValueError(
-            f"{bad.path}: env_state size {bad.env_state_dim} (0 = absent), others {sorted(sizes)}; "
+            f"{bad.where}: env_state size {bad.env_state_dim} (0 = absent), others {sorted(sizes)}; "
             f"a policy with env_state needs sim episodes of one task that all record it"
         )
     return dataclasses.replace(act, env_state_dim=sizes.pop())
@@ -177,7 +179,7 @@ def prepare_run(act: ACTConfig, train: dict[str, Any], run_dir: str | os.PathLik
     """
     run_dir = Path(run_dir)
     data_dir = train["data_dir"]
-    infos = scan_episodes(list_episodes(data_dir))
+    infos = scan_episodes(open_readers(data_dir))
     act = _fit_to_data(act, infos)
     if resume:
         prepared = _resumed(act, train, run_dir, infos)
@@ -189,8 +191,9 @@ def prepare_run(act: ACTConfig, train: dict[str, Any], run_dir: str | os.PathLik
     if write and not resume:
         data = {
             "dir": str(Path(data_dir).resolve()),
-            "train_episodes": [i.path.name for i in prepared.train_episodes],
-            "val_episodes": [i.path.name for i in prepared.val_episodes],
+            "format": "lerobot" if is_lerobot_dir(data_dir) else "act",
+            "train_episodes": [i.name for i in prepared.train_episodes],
+            "val_episodes": [i.name for i in prepared.val_episodes],
             "train_seeds": [i.seed for i in prepared.train_episodes],
             "val_seeds": [i.seed for i in prepared.val_episodes],
         }
@@ -199,10 +202,9 @@ def prepare_run(act: ACTConfig, train: dict[str, Any], run_dir: str | os.PathLik
 
 
 def _new_split(act: ACTConfig, train: dict[str, Any], infos: list[EpisodeInfo]) -> PreparedRun:
-    by_name = {i.path.name: i for i in infos}
-    train_paths, val_paths = split_episodes([i.path for i in infos], train["val_fraction"], train["seed"])
-    stats = compute_dataset_stats(train_paths, use_env_state=act.env_state_dim > 0)
-    return PreparedRun(act, stats, [by_name[p.name] for p in train_paths], [by_name[p.name] for p in val_paths])
+    train_infos, val_infos = split_episodes(infos, train["val_fraction"], train["seed"])
+    stats = compute_dataset_stats([i.reader for i in train_infos], use_env_state=act.env_state_dim > 0)
+    return PreparedRun(act, stats, train_infos, val_infos)
 
 
 def _resumed(act: ACTConfig, train: dict[str, Any], run_dir: Path, infos: list[EpisodeInfo]) -> PreparedRun:
@@ -219,7 +221,7 @@ def _resumed(act: ACTConfig, train: dict[str, Any], run_dir: Path, infos: list[E
             f"({'; '.join(conflicts)}); drop those options (a run keeps its config) or train into a "
             f"new --out folder"
         )
-    by_name = {i.path.name: i for i in infos}
+    by_name = {i.name: i for i in infos}
     missing = [n for n in run.data["train_episodes"] + run.data["val_episodes"] if n not in by_name]
     if missing:
         raise ValueError(f"--resume of {run_dir}: episodes {missing[:5]} are not in {train['data_dir']}")

@@ -35,9 +35,15 @@ def training_data(run) -> tuple[str | None, tuple[int, int] | None, list[int]]:
     seeds = [s for key in ("train_seeds", "val_seeds") for s in (data.get(key) or []) if s is not None]
     episodes = [*(data.get("train_episodes") or []), *(data.get("val_episodes") or [])]
     first = Path(data.get("dir", "")) / episodes[0] if episodes else None
-    if first is None or not first.is_file():
+    if data.get("format") == "lerobot" and first is not None and first.parent.is_dir():
+        from alohakit.data.lerobot import open_episodes
+
+        reader = next((r for r in open_episodes(first.parent) if r.name == episodes[0]), None)
+    else:
+        reader = EpisodeFile(first) if first is not None and first.is_file() else None
+    if reader is None:
         return None, None, seeds
-    with EpisodeFile(first) as f:
+    with reader as f:
         task = f.attrs.get("task")
         size = f.image(run.act.cameras[0], 0).shape[:2] if run.act.cameras else None
     return (str(task) if task else None), size, seeds

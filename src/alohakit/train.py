@@ -99,7 +99,7 @@ def _datasets(run: PreparedRun, cfg: TrainConfig, dist: Dist):
     logger.info("images: %.2f GB decoded, budget %.2f GB per process: %s", needed / 1e9, budget / 1e9,
                 "held in memory" if in_memory else "read from the files by workers")
     make = lambda infos: ChunkDataset(  # noqa: E731
-        [i.path for i in infos], cameras=act.cameras, image_size=act.image_size,
+        [i.reader for i in infos], cameras=act.cameras, image_size=act.image_size,
         chunk_size=act.chunk_size, stats=run.stats, use_env_state=act.env_state_dim > 0,
         in_memory=in_memory)
     return make(run.train_episodes), (make(run.val_episodes) if run.val_episodes else None), in_memory

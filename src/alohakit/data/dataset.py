@@ -1,4 +1,6 @@
-"""The training dataset: (episode, t) samples of a folder of ACT-format episodes.
+"""The training dataset: (episode, t) samples of a folder of episodes, ACT HDF5 files or a
+LeRobot dataset folder, read through the per-episode readers of
+``alohakit.data.lerobot.open_episodes`` (``EpisodeFile``'s interface) without converting.
 
 A sample is the observation at step t (qpos, the configured cameras, env_state) and the
 action chunk a_t..a_{t+k-1}, padded to k past the episode end with ``is_pad`` set
@@ -8,7 +10,8 @@ all timesteps of all episodes, so a long episode is drawn more often than a shor
 Images are resized to the config's image size once, when decoded. When all frames fit in
 the memory budget they are decoded up front and held as uint8 (the original ACT re-reads
 every frame from HDF5 at every step, which starves the model); otherwise each sample reads
-its frames from the files, in DataLoader worker processes.
+its frames from the files (a LeRobot video: seek to the keyframe and decode forward), in
+DataLoader worker processes.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -26,6 +30,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from alohakit.data.frames import decode_frame
 from alohakit.data.hdf5 import EpisodeFile
+from alohakit.data.lerobot import open_episodes
 from alohakit.data.stats import Stats, compute_stats, stats_arrays
 
 logger = logging.getLogger(__name__)
@@ -56,28 +61,63 @@ def list_episodes(data_dir: str | os.PathLike) -> list[Path]:
     return paths
 
 
+def open_readers(data_dir: str | os.PathLike) -> list:
+    """One reader per episode of an ACT HDF5 folder or a LeRobot dataset folder, in order.
+
+    Raises:
+        ValueError: the folder does not exist or holds neither format (EpisodeFormatError
+            for damaged LeRobot metadata).
+    """
+    if not Path(data_dir).is_dir():
+        raise ValueError(f"data folder {data_dir} does not exist; record episodes into it first")
+    return open_episodes(data_dir)
+
+
+def as_reader(episode: Any) -> Any:
+    """An episode reader: a path becomes an ``EpisodeFile``; a reader passes through."""
+    return EpisodeFile(episode) if isinstance(episode, (str, os.PathLike)) else episode
+
+
+def where(reader: Any) -> str:
+    """The reader's place for messages: the file, and for LeRobot the episode in it (its
+    ``.path`` is the data file that several episodes share)."""
+    return str(getattr(reader, "where", reader.path))
+
+
 @dataclass(frozen=True)
 class EpisodeInfo:
-    """What the trainer needs to know about one episode file before reading its data."""
+    """What the trainer needs to know about one episode before reading its data."""
 
-    path: Path
+    reader: Any  # EpisodeFile or LeRobotEpisode
+    name: str  # the episode's key in config.json: the file name or LeRobot's episode_<index>
     length: int
     cameras: tuple[str, ...]
     env_state_dim: int  # 0 when the file has no env_state
     seed: int | None  # attrs['seed'] of sim recordings, else None
 
+    @property
+    def path(self) -> Path:
+        return Path(self.reader.path)
 
-def scan_episodes(paths: Sequence[Path]) -> list[EpisodeInfo]:
-    """Length, cameras, env_state size and seed of each file (no image is read)."""
+    @property
+    def where(self) -> str:
+        return where(self.reader)
+
+
+def scan_episodes(episodes: Sequence[Any]) -> list[EpisodeInfo]:
+    """Length, cameras, env_state size and seed of each episode (paths or readers; no image
+    is read)."""
     infos = []
-    for path in paths:
-        with EpisodeFile(path) as ep:
+    for episode in episodes:
+        reader = as_reader(episode)
+        with reader as ep:
             env_state = ep.env_state
             seed = ep.attrs.get("seed")
-            length, cameras = ep.length, ep.cameras
+            length, cameras, name = ep.length, ep.cameras, ep.name
         infos.append(
             EpisodeInfo(
-                path=Path(path),
+                reader=reader,
+                name=str(name),
                 length=int(length),
                 cameras=tuple(cameras),
                 env_state_dim=0 if env_state is None else int(env_state.shape[1]),
@@ -94,15 +134,15 @@ def check_episodes(infos: Sequence[EpisodeInfo], cameras: Sequence[str], env_sta
         ValueError: naming the first file that lacks a camera or has the wrong env_state.
     """
     for info in infos:
-        _check_cameras(info.path, info.cameras, cameras)
+        _check_cameras(info.where, info.cameras, cameras)
         if env_state_dim and info.env_state_dim != env_state_dim:
             raise ValueError(
-                f"{info.path}: env_state has size {info.env_state_dim} (0 = absent) but the config "
+                f"{info.where}: env_state has size {info.env_state_dim} (0 = absent) but the config "
                 f"needs {env_state_dim}; the state preset needs sim episodes with env_state"
             )
 
 
-def _check_cameras(path: Path, have: Sequence[str], want: Sequence[str]) -> None:
+def _check_cameras(path: Path | str, have: Sequence[str], want: Sequence[str]) -> None:
     missing = [c for c in want if c not in have]
     if missing:
         raise ValueError(
@@ -111,12 +151,13 @@ def _check_cameras(path: Path, have: Sequence[str], want: Sequence[str]) -> None
         )
 
 
-def compute_dataset_stats(paths: Sequence[Path], use_env_state: bool) -> Stats:
-    """Normalization stats (mean/std per dimension over all frames) of the episodes."""
+def compute_dataset_stats(episodes: Sequence[Any], use_env_state: bool) -> Stats:
+    """Normalization stats (mean/std per dimension over all frames) of the episodes (paths
+    or readers)."""
     keys = ("qpos", "action", "env_state") if use_env_state else ("qpos", "action")
     arrays: dict[str, list[np.ndarray]] = {k: [] for k in keys}
-    for path in paths:
-        with EpisodeFile(path) as ep:
+    for episode in episodes:
+        with as_reader(episode) as ep:
             for key in keys:
                 arrays[key].append(getattr(ep, key))
     return compute_stats(arrays)
@@ -152,7 +193,7 @@ class ChunkDataset(Dataset):
     * ``"is_pad"`` (B, k) bool, True past the episode end.
 
     Args:
-        paths: Episode files.
+        paths: Episodes: files or readers (``open_readers``).
         cameras: Camera names to return, in this order.
         image_size: (H, W) the images are resized to.
         chunk_size: k.
@@ -165,7 +206,7 @@ class ChunkDataset(Dataset):
 
     def __init__(
         self,
-        paths: Sequence[Path],
+        paths: Sequence[Any],
         *,
         cameras: Sequence[str],
         image_size: tuple[int, int],
@@ -175,7 +216,6 @@ class ChunkDataset(Dataset):
         in_memory: bool,
         decode_workers: int | None = None,
     ) -> None:
-        self.paths = [Path(p) for p in paths]
         self.cameras = tuple(cameras)
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.chunk_size = int(chunk_size)
@@ -184,11 +224,12 @@ class ChunkDataset(Dataset):
         keys = ("qpos", "action", "env_state") if use_env_state else ("qpos", "action")
         norm = stats_arrays(stats, keys)
 
-        # EpisodeFile reopens itself in a DataLoader worker, so these can be shared.
-        self._files = [EpisodeFile(p) for p in self.paths]
+        # The readers reopen themselves in a DataLoader worker, so these can be shared.
+        self._files = [as_reader(p) for p in paths]
         lengths = []
         low_dim: dict[str, list[np.ndarray]] = {k: [] for k in keys}
-        for path, ep in zip(self.paths, self._files):
+        for ep in self._files:
+            path = where(ep)
             _check_cameras(path, ep.cameras, self.cameras)
             for key in keys:
                 arr = getattr(ep, key)
@@ -259,7 +300,7 @@ class ChunkDataset(Dataset):
         height, width = self.image_size
         n_bytes = image_bytes(len(self), len(self.cameras), self.image_size)
         if workers is None:
-            workers = min(8, os.cpu_count() or 1, len(self.paths)) if len(self) > PARALLEL_DECODE_FRAMES else 0
+            workers = min(8, os.cpu_count() or 1, len(self._files)) if len(self) > PARALLEL_DECODE_FRAMES else 0
         logger.info("decoding %d frames x %d cameras into memory (%.2f GB, %d worker processes)",
                     len(self), len(self.cameras), n_bytes / 1e9, workers)
         out = np.empty((len(self), len(self.cameras), 3, height, width), dtype=np.uint8)
@@ -276,7 +317,7 @@ class ChunkDataset(Dataset):
 class _EpisodeFrames(Dataset):
     """All frames of one episode per item, decoded and resized: (T, n_cam, 3, H, W) uint8."""
 
-    def __init__(self, files: Sequence[EpisodeFile], cameras: tuple[str, ...], image_size: tuple[int, int]):
+    def __init__(self, files: Sequence[Any], cameras: tuple[str, ...], image_size: tuple[int, int]):
         self.files, self.cameras, self.image_size = files, cameras, image_size
 
     def __len__(self) -> int:
@@ -287,10 +328,21 @@ class _EpisodeFrames(Dataset):
         height, width = self.image_size
         out = np.empty((ep.length, len(self.cameras), 3, height, width), dtype=np.uint8)
         with ep:
-            for t in range(ep.length):
-                for c, cam in enumerate(self.cameras):
-                    out[t, c] = decode_frame(ep.image(cam, t), self.image_size)
+            for c, cam in enumerate(self.cameras):
+                for t0 in range(0, ep.length, DECODE_BLOCK):
+                    for t, frame in enumerate(_frames(ep, cam, t0, min(DECODE_BLOCK, ep.length - t0)), t0):
+                        out[t, c] = decode_frame(frame, self.image_size)
         return torch.from_numpy(out)
+
+
+#: Frames decoded in one pass when a whole episode goes into memory: a video decodes
+#: forward from one seek instead of seeking back to a keyframe for every frame.
+DECODE_BLOCK = 64
+
+
+def _frames(ep: Any, cam: str, t0: int, n: int):
+    block = getattr(ep, "image_block", None)  # LeRobotEpisode: one seek, n frames
+    return block(cam, t0, n) if block is not None else (ep.image(cam, t) for t in range(t0, t0 + n))
 
 
 def collate_batch(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -227,6 +227,11 @@ class EpisodeFile:
     # -- metadata and small arrays --------------------------------------------------------
 
     @property
+    def name(self) -> str:
+        """The episode's key in a run's config.json: the file name."""
+        return self.path.name
+
+    @property
     def length(self) -> int:
         """T, the number of steps."""
         return self._checked.length

@@ -193,6 +193,11 @@ class LeRobotEpisode:
         return f"{self.path} (episode {self.row['episode_index']})"
 
     @property
+    def name(self) -> str:
+        """The episode's key in a run's config.json (``episode_<episode_index>``)."""
+        return f"episode_{self.row['episode_index']}"
+
+    @property
     def length(self) -> int:
         return int(self.row["length"])
 
@@ -248,6 +253,14 @@ class LeRobotEpisode:
         if not -self.length <= t < self.length:
             raise IndexError(f"{self.where}: step {t} out of range for an episode of {self.length} steps")
         return self._decoder(cam).frames(int(t) % self.length, 1)[0]
+
+    def image_block(self, cam: str, t0: int, n: int) -> np.ndarray:
+        """Frames t0..t0+n-1 of ``cam``, (n, H, W, 3) uint8, decoded forward from one seek."""
+        if cam not in self.cameras:
+            raise ValueError(f"{self.where}: no camera {cam!r}; the dataset has {self.cameras}")
+        if not (0 <= t0 and n >= 0 and t0 + n <= self.length):
+            raise IndexError(f"{self.where}: steps {t0}..{t0 + n - 1} out of range for {self.length} steps")
+        return self._decoder(cam).frames(int(t0), int(n))
 
     def images(self, cam: str) -> np.ndarray:
         """All frames of ``cam``, (T, H, W, 3) uint8, decoded in one pass."""
