@@ -20,6 +20,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("replay", "replay an episode's actions in the sim and report success"),
     "video": ("video", "write an mp4 tiling all cameras of an episode"),
     "convert": ("convert", "convert ACT HDF5 episodes to a LeRobot v3.0 dataset and back"),
+    "export": ("export", "write a run's ACT checkpoint as a LeRobot ACTPolicy folder"),
+    "import-lerobot": ("import_lerobot", "turn a LeRobot ACT checkpoint into a run that eval rolls out"),
     "check": ("check", "read every episode of a folder fully and list the damaged ones"),
     "plot": ("plot", "plot qpos against action for all 14 dimensions of an episode"),
     "train": ("train", "train a policy (ACT) on a folder of episodes"),
