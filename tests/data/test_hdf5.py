@@ -89,7 +89,7 @@ def test_float64_input_is_stored_as_float32(tmp_path, episode):
 def test_a_reader_knowing_only_the_original_layout_loads_it(tmp_path, episode, compression):
     path = tmp_path / "episode_0.hdf5"
     write_episode(path, episode, compression=compression)
-    # What the original ACT's loader does, nothing more (REFERENCE section 2).
+    # What the original ACT's loader does, nothing more (tonyzhaozh/act utils.py).
     with h5py.File(path, "r") as root:
         is_sim = root.attrs["sim"]
         qpos = root["/observations/qpos"][()]
@@ -280,7 +280,7 @@ def test_mismatched_lengths(good_file, key, data):
 
 def write_compressed_like_act_plus_plus(path, episode: Episode) -> None:
     """What act-plus-plus does: cv2.imencode on the RGB arrays (quality 50), zero-pad to the
-    longest frame, store (T, padded_len) and /compress_len (n_cams, T) (REFERENCE sec. 2)."""
+    longest frame, store (T, padded_len) and /compress_len (n_cams, T) (MarkFzp/act-plus-plus record_sim_episodes.py)."""
     with h5py.File(path, "w") as root:
         root.attrs["sim"] = episode.sim
         root.attrs["compress"] = True

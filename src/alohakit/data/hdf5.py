@@ -1,6 +1,7 @@
 """ACT-layout HDF5 episode files: the one module that owns the on-disk format.
 
-Layout (REFERENCE section 2), which any reader of the original ACT datasets loads:
+Layout (tonyzhaozh/act ``record_sim_episodes.py`` writes it, ``utils.py`` reads it), which any
+reader of the original ACT datasets loads:
 
     attrs['sim']                      bool
     /observations/qpos                (T, 14) float32
@@ -64,11 +65,10 @@ from alohakit.data.hdf5_checks import (  # noqa: F401 (re-exported: the module c
 from alohakit.robot import FPS
 
 COMPRESSIONS = ("none", "lzf", "gzip")
-#: Chosen with benchmarks/bench_compression.py (README, "Recording"): on a 400-step 480x640
-#: episode, gzip at level 1 writes ~10 MB instead of 369 MB, 1.6x smaller than lzf for about
-#: 1.25x its write time, reads a random frame as fast or faster, and unlike lzf (an h5py
-#: extra) is built into every HDF5 library. Level 4 (h5py's default) took twice as long to
-#: write for 20 % less size.
+#: Chosen with benchmarks/bench_compression.py (its figures are in the README, "Data"): gzip
+#: at level 1 is smaller than lzf for a little more write time, reads a frame as fast, and
+#: unlike lzf (an h5py extra) is built into every HDF5 library; level 4 (h5py's default)
+#: doubles the write time for little less size.
 DEFAULT_COMPRESSION = "gzip"
 GZIP_LEVEL = 1
 
