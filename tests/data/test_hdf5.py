@@ -280,7 +280,7 @@ def test_mismatched_lengths(good_file, key, data):
 
 def write_compressed_like_act_plus_plus(path, episode: Episode) -> None:
     """What act-plus-plus does: cv2.imencode on the RGB arrays (quality 50), zero-pad to the
-    longest frame, store (T, padded_len) and /compress_len (n_cams, T) (MarkFzp/act-plus-plus record_sim_episodes.py)."""
+    longest frame, store (T, padded_len) and /compress_len (n_cams, T) (MarkFzp/act-plus-plus utils.py reads it)."""
     with h5py.File(path, "w") as root:
         root.attrs["sim"] = episode.sim
         root.attrs["compress"] = True
