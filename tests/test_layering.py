@@ -19,7 +19,7 @@ LAYERS: dict[str, int] = {
     "policies": 2, "hardware": 2, "scripted": 2,
     "metrics": 3, "checkpoint": 3, "plots": 3, "process_group": 3, "train_config": 3,
     "train": 4, "evaluate": 4, "record_sim": 4, "lerobot_policy": 4,
-    "evaluate_run": 5,
+    "evaluate_run": 5, "train_baselines": 5,
     "commands": 6,
     "cli": 7, "__main__": 8,
 }

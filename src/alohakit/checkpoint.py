@@ -3,7 +3,9 @@
 Layout (docs/ARCHITECTURE.md, "Runs"); the names are the constants below, and no other
 module spells them:
 
-    RUN/config.json        {"policy": ACTConfig, "train": TrainConfig, "data": split and seeds}
+    RUN/config.json        {"policy": ACTConfig, "train": TrainConfig, "data": split and seeds};
+                           a baseline's {"policy": name, "config": its config, "stages":
+                           {"byol": BYOLConfig} (VINN, BeT), "train", "data"}
     RUN/stats.json         normalization stats (alohakit.data.stats)
     RUN/best.safetensors   weights with the lowest validation loss
     RUN/last.safetensors   weights at the last saved step
@@ -11,6 +13,9 @@ module spells them:
     RUN/tb/                TensorBoard scalars
     RUN/loss.png           loss curves
     RUN/eval_<checkpoint>_<mode>.json   results of ``alohakit eval`` (videos in a folder beside)
+    RUN/<stage>/           a stage trained before the policy (BYOL for VINN and BeT): a run
+                           directory of its own (checkpoints, train state, tb, loss.png), done
+                           once it holds save_baseline's model.safetensors and config.json
 
 Weights are safetensors and configs JSON, so loading a run never unpickles code; the
 train state holds only tensors and plain containers and is read with weights_only=True.
@@ -36,10 +41,11 @@ from alohakit.data.lerobot import is_lerobot_dir
 from alohakit.data.split import split_episodes
 from alohakit.data.stats import Stats, load_stats, save_stats
 from alohakit.devices import resolve_device
+from alohakit.policies.baselines.configs import CONFIGS, BaselineConfig
 from alohakit.policies.config import ACTConfig
 
 if TYPE_CHECKING:
-    from alohakit.policies.act_policy import ACTPolicy
+    from alohakit.policies.base import Policy
 
 CONFIG_FILE = "config.json"
 STATS_FILE = "stats.json"
@@ -48,6 +54,8 @@ TENSORBOARD_DIR = "tb"
 LOSS_PLOT_FILE = "loss.png"
 #: The saved weights: RUN/<name>.safetensors (`checkpoint_path`).
 CHECKPOINTS = ("best", "last")
+#: Stages trained before a policy, each in RUN/<stage>/ (`stage_dir`).
+STAGES = ("byol",)
 
 
 def eval_results_name(checkpoint: str, mode: str) -> str:
@@ -60,19 +68,24 @@ class RunInfo:
     """What a run directory says about its training.
 
     Attributes:
-        act: The ACT config the weights were built with (config.json's "policy").
+        act: The policy config the weights were built with: the ACTConfig (config.json's
+            "policy"), or a baseline's config (its "config") when `name` is not "act".
         train: The training config (``TrainConfig`` as a dict).
         data: ``dir``, its ``format`` ("act" HDF5 files or "lerobot"), the train/val episode
             names (``train_episodes``, ``val_episodes``: file names, or LeRobot's
             ``episode_<index>``) and their sim seeds (``train_seeds``, ``val_seeds``; None
             for files without a seed), so evaluation can pick disjoint seeds.
         stats: Normalization stats.
+        name: "act" or the baseline's name (alohakit.policies.baselines.registry.BASELINES).
+        stages: Configs of the stages trained before the policy ({"byol": BYOLConfig}).
     """
 
-    act: ACTConfig
+    act: ACTConfig | BaselineConfig
     train: dict[str, Any]
     data: dict[str, Any]
     stats: Stats
+    name: str = "act"
+    stages: dict[str, BaselineConfig] = dataclasses.field(default_factory=dict)
 
 
 def _atomic(path: Path) -> Path:
@@ -84,6 +97,9 @@ def save_run(run_dir: str | os.PathLike, run: RunInfo) -> None:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     config = {"policy": run.act.to_dict(), "train": run.train, "data": run.data}
+    if run.name != "act":  # the "policy" and "config" of save_baseline's config.json
+        config = {"policy": run.name, "config": run.act.to_dict(),
+                  "stages": {k: v.to_dict() for k, v in run.stages.items()}, "train": run.train, "data": run.data}
     tmp = _atomic(run_dir / CONFIG_FILE)
     tmp.write_text(json.dumps(config, indent=1))
     os.replace(tmp, run_dir / CONFIG_FILE)
@@ -107,22 +123,23 @@ def load_run(run_dir: str | os.PathLike) -> RunInfo:
     missing = {"policy", "train", "data"} - set(config)
     if missing:
         raise ValueError(f"{config_path}: lacks {sorted(missing)}; not written by alohakit train")
-    return RunInfo(
-        act=ACTConfig.from_dict(config["policy"]),
-        train=config["train"],
-        data=config["data"],
-        stats=load_stats(run_dir / STATS_FILE),
-    )
+    stats, name = load_stats(run_dir / STATS_FILE), config["policy"]
+    if not isinstance(name, str):
+        return RunInfo(ACTConfig.from_dict(name), config["train"], config["data"], stats)
+    if name not in CONFIGS or name in STAGES or "config" not in config:
+        raise ValueError(f"{config_path}: policy {name!r} without its config; not written by alohakit train")
+    stages = {k: CONFIGS[k].from_dict(v) for k, v in config.get("stages", {}).items()}
+    return RunInfo(CONFIGS[name].from_dict(config["config"]), config["train"], config["data"], stats, name, stages)
 
 
-def check_stats_fit(cfg: ACTConfig, stats: Stats, where: str) -> None:
+def check_stats_fit(cfg: ACTConfig | BaselineConfig, stats: Stats, where: str) -> None:
     """Check that the stats' widths are the config's qpos, action and env_state sizes.
 
     Raises:
         ValueError: naming `where` (a run or data folder), the key and both sizes.
     """
     sizes = {"qpos": cfg.state_dim, "action": cfg.action_dim}
-    if cfg.env_state_dim:
+    if _env_state_dim(cfg):
         sizes["env_state"] = cfg.env_state_dim
     for key, size in sizes.items():
         width = len(stats[key]["mean"]) if key in stats else 0
@@ -139,17 +156,22 @@ RESUME_FIXED = ("seed", "val_fraction", "val_samples", "grad_clip")
 
 @dataclass
 class PreparedRun:
-    """The data side of a run: its ACT config fitted to the data, stats and episode split."""
+    """The data side of a run: its policy config (`RunInfo.act`) fitted to the data, stats and
+    episode split."""
 
-    act: ACTConfig
+    act: ACTConfig | BaselineConfig
     stats: Stats
     train_episodes: list[EpisodeInfo]
     val_episodes: list[EpisodeInfo]
 
 
+def _env_state_dim(cfg: ACTConfig | BaselineConfig) -> int:
+    return getattr(cfg, "env_state_dim", 0)  # the baselines read no env_state
+
+
 def _fit_to_data(act: ACTConfig, infos: list[EpisodeInfo]) -> ACTConfig:
     """The state preset takes env_state_dim from the data (cube 7, insertion 14)."""
-    if act.env_state_dim == 0:
+    if _env_state_dim(act) == 0:
         return act
     sizes = {i.env_state_dim for i in infos}
     if len(sizes) != 1 or 0 in sizes:
@@ -161,8 +183,9 @@ def _fit_to_data(act: ACTConfig, infos: list[EpisodeInfo]) -> ACTConfig:
     return dataclasses.replace(act, env_state_dim=sizes.pop())
 
 
-def prepare_run(act: ACTConfig, train: dict[str, Any], run_dir: str | os.PathLike, resume: bool,
-                write: bool) -> PreparedRun:
+def prepare_run(act: ACTConfig | BaselineConfig, train: dict[str, Any], run_dir: str | os.PathLike,
+                resume: bool, write: bool, name: str = "act",
+                stages: dict[str, BaselineConfig] | None = None) -> PreparedRun:
     """Split, stats and config of a new run (written when `write`), or those of the run
     being resumed, checked against the data and the requested settings.
 
@@ -172,6 +195,8 @@ def prepare_run(act: ACTConfig, train: dict[str, Any], run_dir: str | os.PathLik
         run_dir: The run directory.
         resume: Continue the run in `run_dir` rather than start one.
         write: Write config.json and stats.json (rank 0 only).
+        name: The policy, "act" or a baseline (then `act` is its config).
+        stages: Configs of the stages trained before the policy (RunInfo.stages).
 
     Raises:
         ValueError: the data lacks a camera or env_state, or its sizes do not fit the
@@ -182,11 +207,11 @@ def prepare_run(act: ACTConfig, train: dict[str, Any], run_dir: str | os.PathLik
     infos = scan_episodes(open_readers(data_dir))
     act = _fit_to_data(act, infos)
     if resume:
-        prepared = _resumed(act, train, run_dir, infos)
+        prepared = _resumed(act, train, run_dir, infos, name, stages or {})
     else:
         prepared = _new_split(act, train, infos)
     check_episodes(prepared.train_episodes + prepared.val_episodes, prepared.act.cameras,
-                   prepared.act.env_state_dim)
+                   _env_state_dim(prepared.act))
     check_stats_fit(prepared.act, prepared.stats, data_dir)
     if write and not resume:
         data = {
@@ -197,22 +222,29 @@ def prepare_run(act: ACTConfig, train: dict[str, Any], run_dir: str | os.PathLik
             "train_seeds": [i.seed for i in prepared.train_episodes],
             "val_seeds": [i.seed for i in prepared.val_episodes],
         }
-        save_run(run_dir, RunInfo(act=prepared.act, train=train, data=data, stats=prepared.stats))
+        save_run(run_dir, RunInfo(prepared.act, train, data, prepared.stats, name, stages or {}))
     return prepared
 
 
 def _new_split(act: ACTConfig, train: dict[str, Any], infos: list[EpisodeInfo]) -> PreparedRun:
     train_infos, val_infos = split_episodes(infos, train["val_fraction"], train["seed"])
-    stats = compute_dataset_stats([i.reader for i in train_infos], use_env_state=act.env_state_dim > 0)
+    stats = compute_dataset_stats([i.reader for i in train_infos], use_env_state=_env_state_dim(act) > 0)
     return PreparedRun(act, stats, train_infos, val_infos)
 
 
-def _resumed(act: ACTConfig, train: dict[str, Any], run_dir: Path, infos: list[EpisodeInfo]) -> PreparedRun:
+def _config_conflicts(stored: Any, asked: Any, prefix: str = "") -> list[str]:
+    return [f"{prefix}{k}: run {v!r}, now {getattr(asked, k)!r}" for k, v in dataclasses.asdict(stored).items()
+            if k != "backbone_weights" and getattr(asked, k) != v]
+
+
+def _resumed(act: ACTConfig | BaselineConfig, train: dict[str, Any], run_dir: Path, infos: list[EpisodeInfo],
+             name: str, stages: dict[str, BaselineConfig]) -> PreparedRun:
     """The stored run, checked against the requested settings and the data folder."""
     run = load_run(run_dir)
-    conflicts = [f"{k}: run {v!r}, now {getattr(act, k)!r}" for k, v in
-                 dataclasses.asdict(run.act).items() if k != "backbone_weights"
-                 and getattr(act, k) != v]
+    if run.name != name:
+        raise ValueError(f"--resume of {run_dir}: the run trained --policy {run.name}, not {name}")
+    conflicts = _config_conflicts(run.act, act)
+    conflicts += [c for k, v in run.stages.items() if k in stages for c in _config_conflicts(v, stages[k], f"{k}.")]
     conflicts += [f"{k}: run {run.train.get(k)!r}, now {train.get(k)!r}" for k in RESUME_FIXED
                   if run.train.get(k) != train.get(k)]
     if conflicts:
@@ -249,8 +281,9 @@ def save_weights(path: str | os.PathLike, model: torch.nn.Module) -> None:
     os.replace(tmp, path)
 
 
-def load_weights(path: str | os.PathLike, model: torch.nn.Module) -> None:
-    """Load safetensors weights into `model`, which must have exactly their shapes.
+def load_weights(path: str | os.PathLike, model: torch.nn.Module, sized_by_file: tuple[str, ...] = ()) -> None:
+    """Load safetensors weights into `model`, which must have exactly their shapes (but for
+    the tensors `sized_by_file`, which the model resizes when loading: VINN's memory).
 
     Raises:
         ValueError: the file is missing or its tensors do not fit the model (a checkpoint
@@ -259,12 +292,12 @@ def load_weights(path: str | os.PathLike, model: torch.nn.Module) -> None:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"checkpoint {path} does not exist; has the run saved it yet?")
-    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    expected = {k: tuple(v.shape) for k, v in model.state_dict().items() if k not in sized_by_file}
     with safe_open(str(path), framework="pt") as f:
         stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
     wrong = [f"{k}: file {stored[k]} vs model {expected[k]}" for k in stored if k in expected
              and stored[k] != expected[k]]
-    unexpected = sorted(set(stored) - set(expected))
+    unexpected = sorted(set(stored) - set(expected) - set(sized_by_file))
     if wrong or unexpected:
         raise ValueError(
             f"{path} does not fit the model of its config.json (a checkpoint of another run?): "
@@ -293,14 +326,25 @@ def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
-def build_model(cfg: ACTConfig) -> torch.nn.Module:
-    """The ACT model of a stored config, for loading weights into.
+def stage_dir(run_dir: str | os.PathLike, stage: str) -> Path:
+    """RUN/<stage>/, the run directory of a stage trained before the policy (`STAGES`)."""
+    if stage not in STAGES:
+        raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
+    return Path(run_dir) / stage
+
+
+def build_model(cfg: ACTConfig | BaselineConfig, name: str = "act") -> torch.nn.Module:
+    """The model (ACT, or the baseline `name`) of a stored config, for loading weights into.
 
     The backbone weights file the run started from is not needed (nor read): the
     checkpoint overwrites those weights.
     """
     from alohakit.policies.act import build_act
+    from alohakit.policies.baselines.registry import build_baseline
 
+    if name != "act":
+        return build_baseline(name, dataclasses.replace(cfg, backbone_weights=None)
+                              if hasattr(cfg, "backbone_weights") else cfg)
     return build_act(dataclasses.replace(cfg, backbone_weights=None))
 
 
@@ -311,8 +355,8 @@ def load_policy(
     query_every: int | None = None,
     device: str = "cpu",
     precision: str = "fp32",
-) -> ACTPolicy:
-    """A ready `ACTPolicy` from a run directory.
+) -> Policy:
+    """A ready `ACTPolicy` from a run directory, or the baseline's `Policy` of a baseline run.
 
     Args:
         run_dir: The --out folder of `alohakit train`.
@@ -320,18 +364,24 @@ def load_policy(
         temporal_ensemble_m: Ensembling weight m (Zhao et al. 2023, Section IV-A: 0.01);
             None disables it.
         query_every: Steps between policy queries without ensembling (None: chunk size).
+            Both only for policies that predict chunks (ACT, ConvMLP, VINN).
         device: "cpu", "cuda", "mps" or "auto".
-        precision: "fp32" or "bf16".
+        precision: "fp32" or "bf16" (ACT only).
 
     Raises:
-        ValueError: not a run directory, or a checkpoint that does not fit its config.
+        ValueError: not a run directory, a checkpoint that does not fit its config, an
+            inference option the policy does not take.
     """
     from alohakit.policies.act_policy import ACTPolicy
+    from alohakit.policies.baselines.registry import baseline_policy, data_sized
 
     run = load_run(run_dir)
     check_stats_fit(run.act, run.stats, str(run_dir))
-    model = build_model(run.act)
-    load_weights(checkpoint_path(run_dir, checkpoint), model)
+    model = build_model(run.act, run.name)
+    load_weights(checkpoint_path(run_dir, checkpoint), model, data_sized(run.name))
+    if run.name != "act":
+        return baseline_policy(run.name, model, run.act, run.stats, temporal_ensemble_m, query_every,
+                               device=str(resolve_device(device)), precision=precision)
     return ACTPolicy(
         model,
         run.act,

@@ -13,6 +13,7 @@ from typing import Any
 
 from alohakit.evaluate import DEFAULT_EVAL_SEED, RigSpec, evaluate, rollout_seeds
 from alohakit.metrics import Rollout
+from alohakit.policies.baselines.registry import check_inference_mode
 from alohakit.sim.spec import SimSpec
 
 #: Camera size of the videos of a policy that reads no camera.
@@ -106,6 +107,7 @@ def run_eval(
     from alohakit.checkpoint import eval_results_name, load_policy, load_run
 
     run = load_run(run_dir)
+    check_inference_mode(run.name, temporal_ensemble, query_every)  # before any worker starts
     data_task, data_size, training_seeds = training_data(run)
     task = _pick_task(run_dir, task, data_task, rig)
     seeds = rollout_seeds(seed, episodes, training_seeds)
@@ -114,13 +116,14 @@ def run_eval(
     factory = functools.partial(load_policy, str(run_dir), checkpoint=checkpoint,
                                 temporal_ensemble_m=temporal_ensemble, query_every=query_every,
                                 device=device, precision=precision)
-    mode = mode_name(temporal_ensemble, query_every)
+    chunk_size = getattr(run.act, "chunk_size", None)  # None: one action per step (BeT, RT-1): mode "step"
+    mode = "step" if chunk_size is None else mode_name(temporal_ensemble, query_every)
     out = Path(out) if out is not None else Path(run_dir) / eval_results_name(checkpoint, mode)
     rollouts = evaluate(factory, spec, seeds, workers=workers, video_dir=out.with_suffix("") if videos else None,
                         videos=videos, progress=progress, judge=judge)
     settings = {
         "run": str(run_dir), "checkpoint": checkpoint, "mode": mode, "temporal_ensemble_m": temporal_ensemble,
-        "query_every": query_every, "chunk_size": run.act.chunk_size, "seeds": [seeds[0], seeds[-1]],
+        "query_every": query_every, "chunk_size": chunk_size, "seeds": [seeds[0], seeds[-1]],
         "episode_len": episode_len, "cameras": list(cams), "image_size": [height, width], "workers": workers,
         "device": device, "precision": precision, "rig": rig,
     }

@@ -23,7 +23,7 @@ import logging
 import math
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,18 +89,21 @@ def _constant(step: int) -> float:
     return 1.0
 
 
-def _datasets(run: PreparedRun, cfg: TrainConfig, dist: Dist):
-    """Train and validation datasets; images held in memory if all of them fit the budget."""
+def _datasets(run: PreparedRun, cfg: TrainConfig, dist: Dist, cameras=None, chunk_size=None):
+    """Train and validation datasets; images held in memory if all of them fit the budget.
+    `cameras` and `chunk_size` default to the config's (alohakit.train_baselines sets them)."""
     act = run.act
+    cameras = act.cameras if cameras is None else cameras
+    chunk_size = act.chunk_size if chunk_size is None else chunk_size
     n_frames = sum(i.length for i in run.train_episodes + run.val_episodes)
-    needed = image_bytes(n_frames, len(act.cameras), act.image_size)
+    needed = image_bytes(n_frames, len(cameras), act.image_size)
     budget = cfg.memory_fraction * available_memory_bytes() / dist.local_world_size
     in_memory = needed <= budget
     logger.info("images: %.2f GB decoded, budget %.2f GB per process: %s", needed / 1e9, budget / 1e9,
                 "held in memory" if in_memory else "read from the files by workers")
     make = lambda infos: ChunkDataset(  # noqa: E731
-        [i.reader for i in infos], cameras=act.cameras, image_size=act.image_size,
-        chunk_size=act.chunk_size, stats=run.stats, use_env_state=act.env_state_dim > 0,
+        [i.reader for i in infos], cameras=cameras, image_size=act.image_size,
+        chunk_size=chunk_size, stats=run.stats, use_env_state=getattr(act, "env_state_dim", 0) > 0,
         in_memory=in_memory)
     return make(run.train_episodes), (make(run.val_episodes) if run.val_episodes else None), in_memory
 
@@ -134,25 +137,25 @@ class _ValidationLoss:
         self.dataset, self.seed, self.dist = dataset, cfg.seed, dist
 
     @torch.no_grad()
-    def __call__(self, model, act: ACTConfig, device: torch.device, autocast) -> list[float]:
+    def __call__(self, run: _Run) -> list[float]:
+        model, device = run.core, run.device
         model.eval()
-        sums = torch.zeros(4, dtype=torch.float64, device=device)  # loss, l1, kl, count
+        sums = torch.zeros(len(run.log_names) + 1, dtype=torch.float64, device=device)  # logs, count
         # A forked, fixed RNG: the CVAE's z sample is the same at every validation, and the
         # training RNG stream is untouched (resume stays exact).
         with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
             torch.manual_seed(self.seed)
             for indices in self.batches:
                 batch = _to_device(self.dataset.__getitems__(indices), device)
-                with autocast():
-                    _, logs = act_loss(model(batch), batch, act)
+                with run.autocast():
+                    _, logs = run.compute_loss(model, batch)
                 n = len(indices)
-                sums += torch.stack([logs["loss"] * n, logs["l1"] * n, logs["kl"] * n,
-                                     logs["loss"].new_tensor(n)]).double()
+                sums += torch.stack([logs[k] * n for k in run.log_names] + [logs["loss"].new_tensor(n)]).double()
         model.train()
         if self.dist.world_size > 1:
             torch_dist.all_reduce(sums)
-        loss, l1, kl, count = sums.tolist()
-        return [loss / count, l1 / count, kl / count]
+        *totals, count = sums.tolist()
+        return [v / count for v in totals]
 
 
 def train(act: ACTConfig, cfg: TrainConfig, run_dir: str | os.PathLike, resume: bool = False) -> TrainResult:
@@ -185,7 +188,9 @@ class _Run:
     """One training in progress: what the loop reads and what a save writes.
 
     ``core`` is the model itself (saved, validated, clipped); ``model`` is the one trained,
-    ``core`` or its DDP wrapper.
+    ``core`` or its DDP wrapper. ``act`` is the policy config; a baseline's run
+    (alohakit.train_baselines) sets ``loss`` (out, batch) -> (loss, logs), the ``log_names``
+    of its logs and ``after_step`` (called after each optimizer step).
     """
 
     run_dir: Path
@@ -202,6 +207,15 @@ class _Run:
     start: int = 0
     history: dict[str, list[list[float]]] = field(default_factory=lambda: {"train": [], "val": []})
     best_val: float = math.inf
+    loss: Callable[[dict, dict], tuple[torch.Tensor, dict[str, torch.Tensor]]] | None = None
+    log_names: tuple[str, ...] = ("loss", "l1", "kl")
+    after_step: Callable[[], None] | None = None
+
+    def compute_loss(self, model: torch.nn.Module, batch: dict[str, torch.Tensor]):
+        """(loss, logs) of `model` on `batch`: ACT's act_loss unless `loss` is set."""
+        if self.loss is None:
+            return act_loss(model(batch), batch, self.act)
+        return self.loss(model(batch), batch)
 
     def autocast(self):
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
@@ -287,13 +301,15 @@ def _optimizer_steps(run: _Run) -> Iterator[tuple[int, dict[str, torch.Tensor]]]
     for batch in run.loader:
         batch = _to_device(batch, run.device)
         with run.autocast():
-            loss, logs = act_loss(run.model(batch), batch, run.act)
+            loss, logs = run.compute_loss(run.model, batch)
         run.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if run.cfg.grad_clip is not None:
             torch.nn.utils.clip_grad_norm_(run.core.parameters(), run.cfg.grad_clip)
         run.optimizer.step()
         run.scheduler.step()
+        if run.after_step is not None:
+            run.after_step()
         step += 1
         yield step, logs
 
@@ -314,12 +330,12 @@ class _Progress:
 
     def train(self, step: int, logs: dict[str, torch.Tensor], flush: bool) -> None:
         """Keep a step's losses; with `flush`, fetch all kept ones (one device sync) and log them."""
-        self._pending.append(torch.stack([logs["loss"], logs["l1"], logs["kl"]]))
+        self._pending.append(torch.stack([logs[k] for k in self._run.log_names]))
         if not flush:
             return
         values = self._run.dist.all_mean(torch.stack(self._pending).float()).tolist()
-        for i, (total, l1, kl) in enumerate(values):
-            self._run.history["train"].append([step - len(values) + 1 + i, total, l1, kl])
+        for i, logged in enumerate(values):
+            self._run.history["train"].append([step - len(values) + 1 + i, *logged])
         self._pending.clear()
         rate = len(values) / (time.perf_counter() - self._tick)
         self._tick = time.perf_counter()
@@ -332,7 +348,7 @@ class _Progress:
 
     def _scalars(self, group: str, step: int, values: list[float]) -> None:
         if self._writer is not None:
-            for name, v in zip(("loss", "l1", "kl"), values):
+            for name, v in zip(self._run.log_names, values):
                 self._writer.add_scalar(f"{group}/{name}", v, step)
 
     def validate(self, step: int) -> None:
@@ -340,7 +356,7 @@ class _Progress:
         run = self._run
         if run.validation is None:
             return
-        val = run.validation(run.core, run.act, run.device, run.autocast)
+        val = run.validation(run)
         run.history["val"].append([step, *val])
         self._scalars("val", step, val)
         if val[0] < run.best_val:

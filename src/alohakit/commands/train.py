@@ -1,4 +1,5 @@
-"""``alohakit train``: train ACT on a folder of episodes (see alohakit.train)."""
+"""``alohakit train``: train ACT (alohakit.train) or one of the paper's baselines
+(``--policy``, alohakit.train_baselines) on a folder of episodes."""
 
 from __future__ import annotations
 
@@ -6,22 +7,33 @@ import argparse
 import dataclasses
 
 from alohakit.devices import DEVICES
+from alohakit.policies.baselines.configs import CONFIGS, PRESETS as BASELINE_PRESETS, make_baseline_config
+from alohakit.policies.baselines.registry import BASELINES, BYOL_STAGE
 from alohakit.policies.config import PRECISIONS, PRESETS, ACTConfig, make_config, parse_override
 from alohakit.train_config import DEFAULT_MEMORY_FRACTION, TrainConfig
 
 
+POLICIES = ("act", *BASELINES)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--policy", default="act", choices=POLICIES,
+                        help="act (default), or a baseline of the paper: convmlp (BC-ConvMLP), vinn, bet, rt1; "
+                        "--set FIELD=VALUE then sets the baseline's config fields, and byol.FIELD=VALUE the "
+                        "BYOL stage's (vinn, bet)")
     parser.add_argument("--data", help="folder of ACT-format episode_*.hdf5 files (with --resume: "
                         "default the run's own)")
     parser.add_argument("--out", required=True, help="run directory for config, stats, checkpoints, logs")
-    parser.add_argument("--steps", type=int, required=True, help="total gradient steps (with --resume: "
-                        "the total to reach, counting the steps already done)")
-    parser.add_argument("--preset", choices=sorted(PRESETS),
-                        help="ACT hyperparameter preset (default cpu; with --resume the run's config)")
+    parser.add_argument("--steps", type=int, help="total gradient steps (with --resume: the total to reach, "
+                        "counting the steps already done); required but for vinn, which takes none (its "
+                        "BYOL stage runs byol.epochs)")
+    parser.add_argument("--preset", choices=sorted(set(PRESETS) | {p for b in BASELINES for p in BASELINE_PRESETS[b]}),
+                        help="hyperparameter preset: ACT's cpu, paper, state; a baseline's cpu, paper "
+                        "(default cpu; with --resume the run's config)")
     parser.add_argument("--batch-size", type=int, help="global batch size (default: the preset's)")
     parser.add_argument("--lr", type=float, help="learning rate of the transformer (default: the preset's)")
     parser.add_argument("--backbone-weights", help="local torchvision resnet18 state dict to start the "
-                        "backbone from (ImageNet weights cannot be downloaded here)")
+                        "backbone from (ImageNet weights cannot be downloaded here; vinn, bet: BYOL's)")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="override an ACTConfig field, e.g. --set chunk_size=50 --set cameras=top,angle "
                         "--set image_size=240,320 (repeatable)")
@@ -44,21 +56,58 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "images fit in memory, else up to 8)")
 
 
-def _act_config(args: argparse.Namespace, stored) -> ACTConfig:
-    overrides = dict(parse_override(t) for t in args.set)
-    for key, value in (("batch_size", args.batch_size), ("lr", args.lr),
-                       ("backbone_weights", args.backbone_weights)):
+def _overrides(args: argparse.Namespace) -> tuple[dict, dict]:
+    """--set, --batch-size, --lr and --backbone-weights as (policy fields, BYOL stage fields)."""
+    policy_class = ACTConfig if args.policy == "act" else CONFIGS[args.policy]
+    policy: dict = {}
+    byol: dict = {}
+    for text in args.set:
+        if text.startswith("byol."):
+            if args.policy not in BYOL_STAGE:
+                raise ValueError(f"--set {text!r}: only {' and '.join(BYOL_STAGE)} have a BYOL stage")
+            key, value = parse_override(text[len("byol."):], CONFIGS["byol"])
+            byol[key] = value
+        else:
+            key, value = parse_override(text, policy_class)
+            policy[key] = value
+    for key, value in (("batch_size", args.batch_size), ("lr", args.lr)):
         if value is not None:
-            overrides[key] = value
+            policy[key] = value
+    if args.backbone_weights is not None:
+        if args.policy == "rt1":
+            raise ValueError("--backbone-weights: rt1 has no ResNet18 (its MaxViT starts from scratch)")
+        (byol if args.policy in BYOL_STAGE else policy)["backbone_weights"] = args.backbone_weights
+    return policy, byol
+
+
+def _act_config(args: argparse.Namespace, stored) -> ACTConfig:
+    overrides, _ = _overrides(args)
     if stored is not None and args.preset is None:
         return dataclasses.replace(stored.act, **overrides)  # checked against the run in train()
     return make_config(args.preset or "cpu", **overrides)
 
 
+def _baseline_configs(args: argparse.Namespace, stored):
+    """The baseline's config and its BYOL stage's (None without one): the preset's, or on
+    resume the run's, with the overrides (checked against the run in train_baseline)."""
+    overrides, byol_overrides = _overrides(args)
+    if stored is not None and args.preset is None:
+        byol = stored.stages.get("byol")
+        return (dataclasses.replace(stored.act, **overrides),
+                dataclasses.replace(byol, **byol_overrides) if byol is not None else None)
+    preset = args.preset or "cpu"
+    cfg = make_baseline_config(args.policy, preset, **overrides)
+    if args.policy not in BYOL_STAGE:
+        return cfg, None
+    # BYOL sees the policy's cameras at its image size, unless byol.FIELD says otherwise
+    return cfg, make_baseline_config("byol", preset, **{"cameras": cfg.cameras, "image_size": cfg.image_size,
+                                                        **byol_overrides})
+
+
 def _check(args: argparse.Namespace) -> None:
     """Reject bad options before torch is imported, naming the option."""
     checks = (
-        ("--steps", args.steps, args.steps >= 1, "a positive integer"),
+        ("--steps", args.steps, args.steps is None or args.steps >= 1, "a positive integer"),
         ("--val-every", args.val_every, args.val_every >= 0, "an integer >= 0 (0: never)"),
         ("--batch-size", args.batch_size, args.batch_size is None or args.batch_size >= 1, "a positive integer"),
         ("--lr", args.lr, args.lr is None or args.lr > 0, "> 0"),
@@ -71,19 +120,20 @@ def _check(args: argparse.Namespace) -> None:
     for option, value, ok, what in checks:
         if not ok:
             raise ValueError(f"{option} must be {what}, got {value}")
-    for text in args.set:
-        parse_override(text)
+    if args.steps is None and args.policy != "vinn":
+        raise ValueError("--steps is required (the total gradient steps; only vinn takes none)")
+    if args.policy != "act" and args.preset is not None and args.preset not in BASELINE_PRESETS[args.policy]:
+        raise ValueError(f"--preset {args.preset}: {args.policy} has the presets "
+                         f"{', '.join(sorted(BASELINE_PRESETS[args.policy]))}")
+    _overrides(args)
+    if args.policy != "act" and (args.preset is not None or not args.resume):
+        _baseline_configs(args, None)  # the values, checked by the config
 
 
-def run(args: argparse.Namespace) -> int:
-    import logging
+def _train_config(args: argparse.Namespace, stored) -> TrainConfig:
+    """The training settings: the options, on resume the run's where an option is not given."""
+    from alohakit.checkpoint import CHECKPOINTS, checkpoint_path, stage_dir, train_state_path
 
-    _check(args)
-    from alohakit.checkpoint import load_run, train_state_path
-    from alohakit.train import train
-
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    stored = load_run(args.out) if args.resume else None
     defaults = stored.train if stored is not None else {}
 
     def pick(value, key, fallback):
@@ -92,11 +142,13 @@ def run(args: argparse.Namespace) -> int:
     data = pick(args.data, "data_dir", None)
     if data is None:
         raise ValueError("--data is required (the folder of episodes to train on)")
-    if not args.resume and train_state_path(args.out).exists():
+    saved = [train_state_path(args.out), *(checkpoint_path(args.out, c) for c in CHECKPOINTS),
+             stage_dir(args.out, "byol")]
+    if not args.resume and any(p.exists() for p in saved):
         raise ValueError(f"{args.out} already holds a run; pass --resume to continue it or choose a new --out")
-    cfg = TrainConfig(
+    return TrainConfig(
         data_dir=data,
-        steps=args.steps,
+        steps=args.steps or 1,  # vinn takes no gradient step
         seed=pick(args.seed, "seed", 0),
         val_fraction=pick(args.val_fraction, "val_fraction", 0.2),
         val_every=args.val_every,
@@ -107,8 +159,33 @@ def run(args: argparse.Namespace) -> int:
         num_workers=args.workers,
         memory_fraction=args.memory_fraction,
     )
-    # Ctrl-C: train() saves the last checkpoint and train state, then raises
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+
+    _check(args)
+    from alohakit.checkpoint import load_run
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    stored = load_run(args.out) if args.resume else None
+    if stored is not None and stored.name != args.policy:
+        raise ValueError(f"--resume of {args.out}: the run trained --policy {stored.name}; pass --policy "
+                         f"{stored.name}")
+    cfg = _train_config(args, stored)
+    # Ctrl-C: training saves the last checkpoint and train state, then raises
     # KeyboardInterrupt("stopped at step N; continue with --resume") for the CLI (exit 130).
-    result = train(_act_config(args, stored), cfg, args.out, resume=args.resume)
-    print(f"trained {result.step} steps into {args.out}: best validation loss {result.best_val:.4f}")
+    if args.policy == "act":
+        from alohakit.train import train
+
+        result = train(_act_config(args, stored), cfg, args.out, resume=args.resume)
+    else:
+        from alohakit.train_baselines import train_baseline
+
+        policy, byol = _baseline_configs(args, stored)
+        result = train_baseline(args.policy, policy, cfg, args.out, resume=args.resume, byol=byol)
+    if args.policy == "vinn":
+        print(f"fitted vinn (BYOL stage, memory, k) into {args.out}: validation L1 {result.best_val:.4f}")
+    else:
+        print(f"trained {result.step} steps into {args.out}: best validation loss {result.best_val:.4f}")
     return 0

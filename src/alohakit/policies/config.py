@@ -229,8 +229,10 @@ def make_config(preset: str, **overrides: Any) -> ACTConfig:
 _TRUE, _FALSE = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
 
 
-def parse_override(text: str) -> tuple[str, Any]:
+def parse_override(text: str, cls: type = ACTConfig) -> tuple[str, Any]:
     """The text of a ``--set FIELD=VALUE`` option -> (field, value of the field's type).
+
+    `cls` is the config dataclass whose fields are meant (ACTConfig; a baseline's config).
 
     The value is coerced from the field's annotation: ``tuple[str, ...]`` from a
     comma-separated list, ``tuple[int, int]`` from ``240,320`` or ``240x320``, ``bool`` from
@@ -240,7 +242,8 @@ def parse_override(text: str) -> tuple[str, Any]:
         ValueError: unknown field (listing the valid ones) or a value of the wrong type,
             naming the field and its type.
     """
-    hints = typing.get_type_hints(ACTConfig)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    hints = {k: v for k, v in typing.get_type_hints(cls).items() if k in fields}
     name, sep, raw = text.partition("=")
     name = name.strip()
     if not sep or name not in hints:

@@ -327,18 +327,18 @@ BUILDERS = {
 
 def save_baseline(directory: str | Path, name: str, model: Any, cfg: BaselineConfig) -> None:
     """Write `model.safetensors` (the state dict) and `config.json` ({"policy", "config"})."""
-    from safetensors.torch import save_file
+    from safetensors.torch import save_model
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    save_file(state, str(directory / "model.safetensors"))
+    # save_model: one copy of tensors shared between submodules (BYOL's encoder and its net)
+    save_model(model, str(directory / "model.safetensors"))
     (directory / "config.json").write_text(json.dumps({"policy": name, "config": cfg.to_dict()}, indent=2))
 
 
 def load_baseline(directory: str | Path) -> tuple[Any, BaselineConfig]:
     """Rebuild a model saved by `save_baseline` from its own config and load its weights."""
-    from safetensors.torch import load_file
+    from safetensors.torch import load_model
 
     directory = Path(directory)
     meta = json.loads((directory / "config.json").read_text())
@@ -346,5 +346,5 @@ def load_baseline(directory: str | Path) -> tuple[Any, BaselineConfig]:
     cfg = CONFIGS[name].from_dict(meta["config"])
     module, builder = BUILDERS[name].split(":")
     model = getattr(importlib.import_module(module), builder)(cfg)
-    model.load_state_dict(load_file(str(directory / "model.safetensors")))
+    load_model(model, str(directory / "model.safetensors"))
     return model, cfg
