@@ -51,7 +51,7 @@ def _chunk(run_dir, qpos, images):
     policy, run = load_policy(run_dir, "last"), load_run(run_dir)
     norm = stats_arrays(run.stats, ("qpos", "action"))
     batch = {"qpos": torch.from_numpy((qpos - norm["qpos"][0]) / norm["qpos"][1])[None],
-             "images": torch.from_numpy(np.stack([images[c] for c in run.act.cameras]).transpose(0, 3, 1, 2))[None]}
+             "images": torch.from_numpy(np.stack([images[c] for c in run.config.cameras]).transpose(0, 3, 1, 2))[None]}
     with torch.no_grad():
         out = policy.model.eval()(batch)["action"][0].numpy()
     return out * norm["action"][1] + norm["action"][0]
@@ -66,7 +66,7 @@ def test_round_trip_gives_the_same_actions(tmp_path, write_episodes, decoder):
     assert list(config["input_features"]) == ["observation.state", "observation.images.top", "observation.images.angle"]
     assert cli_main(["import-lerobot", str(tmp_path / "lr"), "--out", str(tmp_path / "back")]) == 0
     back = load_run(tmp_path / "back")
-    assert back.act.cameras == ("top", "angle") and back.act.image_size == (64, 96)
+    assert back.config.cameras == ("top", "angle") and back.config.image_size == (64, 96)
     qpos, images = _inputs()
     np.testing.assert_array_equal(_chunk(run, qpos, images), _chunk(tmp_path / "back", qpos, images))
     a = load_policy(run, "last").select_action({"qpos": qpos, "images": images})

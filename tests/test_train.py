@@ -62,7 +62,7 @@ def test_state_policy_learns_and_writes_the_run(tmp_path, write_episodes):
         assert (run / name).is_file(), name
     assert any((run / "tb").iterdir())
     info = load_run(run)
-    assert info.act.env_state_dim == 7  # taken from the data
+    assert info.config.env_state_dim == 7  # taken from the data
     assert len(info.data["val_episodes"]) == 1 and len(info.data["train_episodes"]) == 4
     names = [f"episode_{i}.hdf5" for i in range(5)]
     seeds = dict(zip(info.data["train_episodes"] + info.data["val_episodes"],

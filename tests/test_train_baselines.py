@@ -69,9 +69,9 @@ def test_train_writes_the_run_and_load_policy_acts(tmp_path, data, name):
     for file in ("stats.json", "best.safetensors", "last.safetensors", "loss.png"):
         assert (run / file).is_file(), file
     info = load_run(run)
-    assert info.name == name and type(info.act).__name__.lower().startswith(name[:3])
+    assert info.name == name and type(info.config).__name__.lower().startswith(name[:3])
     if name in ("vinn", "bet"):  # the BYOL stage: its own run directory, marked done
-        assert set(config["stages"]) == {"byol"} and info.stages["byol"].cameras == info.act.cameras
+        assert set(config["stages"]) == {"byol"} and info.stages["byol"].cameras == info.config.cameras
         for file in ("model.safetensors", "config.json", "last.safetensors", "train_state.pt"):
             assert (run / "byol" / file).is_file(), file
     else:

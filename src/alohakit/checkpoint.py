@@ -68,7 +68,7 @@ class RunInfo:
     """What a run directory says about its training.
 
     Attributes:
-        act: The policy config the weights were built with: the ACTConfig (config.json's
+        config: The policy config the weights were built with: the ACTConfig (config.json's
             "policy"), or a baseline's config (its "config") when `name` is not "act".
         train: The training config (``TrainConfig`` as a dict).
         data: ``dir``, its ``format`` ("act" HDF5 files or "lerobot"), the train/val episode
@@ -80,7 +80,7 @@ class RunInfo:
         stages: Configs of the stages trained before the policy ({"byol": BYOLConfig}).
     """
 
-    act: ACTConfig | BaselineConfig
+    config: ACTConfig | BaselineConfig
     train: dict[str, Any]
     data: dict[str, Any]
     stats: Stats
@@ -96,9 +96,9 @@ def save_run(run_dir: str | os.PathLike, run: RunInfo) -> None:
     """Write config.json and stats.json into `run_dir` (created if needed)."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    config = {"policy": run.act.to_dict(), "train": run.train, "data": run.data}
+    config = {"policy": run.config.to_dict(), "train": run.train, "data": run.data}
     if run.name != "act":  # the "policy" and "config" of save_baseline's config.json
-        config = {"policy": run.name, "config": run.act.to_dict(),
+        config = {"policy": run.name, "config": run.config.to_dict(),
                   "stages": {k: v.to_dict() for k, v in run.stages.items()}, "train": run.train, "data": run.data}
     tmp = _atomic(run_dir / CONFIG_FILE)
     tmp.write_text(json.dumps(config, indent=1))
@@ -156,10 +156,10 @@ RESUME_FIXED = ("seed", "val_fraction", "val_samples", "grad_clip")
 
 @dataclass
 class PreparedRun:
-    """The data side of a run: its policy config (`RunInfo.act`) fitted to the data, stats and
+    """The data side of a run: its policy config (`RunInfo.config`) fitted to the data, stats and
     episode split."""
 
-    act: ACTConfig | BaselineConfig
+    config: ACTConfig | BaselineConfig
     stats: Stats
     train_episodes: list[EpisodeInfo]
     val_episodes: list[EpisodeInfo]
@@ -210,9 +210,9 @@ def prepare_run(act: ACTConfig | BaselineConfig, train: dict[str, Any], run_dir:
         prepared = _resumed(act, train, run_dir, infos, name, stages or {})
     else:
         prepared = _new_split(act, train, infos)
-    check_episodes(prepared.train_episodes + prepared.val_episodes, prepared.act.cameras,
-                   _env_state_dim(prepared.act))
-    check_stats_fit(prepared.act, prepared.stats, data_dir)
+    check_episodes(prepared.train_episodes + prepared.val_episodes, prepared.config.cameras,
+                   _env_state_dim(prepared.config))
+    check_stats_fit(prepared.config, prepared.stats, data_dir)
     if write and not resume:
         data = {
             "dir": str(Path(data_dir).resolve()),
@@ -222,7 +222,7 @@ def prepare_run(act: ACTConfig | BaselineConfig, train: dict[str, Any], run_dir:
             "train_seeds": [i.seed for i in prepared.train_episodes],
             "val_seeds": [i.seed for i in prepared.val_episodes],
         }
-        save_run(run_dir, RunInfo(prepared.act, train, data, prepared.stats, name, stages or {}))
+        save_run(run_dir, RunInfo(prepared.config, train, data, prepared.stats, name, stages or {}))
     return prepared
 
 
@@ -243,7 +243,7 @@ def _resumed(act: ACTConfig | BaselineConfig, train: dict[str, Any], run_dir: Pa
     run = load_run(run_dir)
     if run.name != name:
         raise ValueError(f"--resume of {run_dir}: the run trained --policy {run.name}, not {name}")
-    conflicts = _config_conflicts(run.act, act)
+    conflicts = _config_conflicts(run.config, act)
     conflicts += [c for k, v in run.stages.items() if k in stages for c in _config_conflicts(v, stages[k], f"{k}.")]
     conflicts += [f"{k}: run {run.train.get(k)!r}, now {train.get(k)!r}" for k in RESUME_FIXED
                   if run.train.get(k) != train.get(k)]
@@ -257,7 +257,7 @@ def _resumed(act: ACTConfig | BaselineConfig, train: dict[str, Any], run_dir: Pa
     missing = [n for n in run.data["train_episodes"] + run.data["val_episodes"] if n not in by_name]
     if missing:
         raise ValueError(f"--resume of {run_dir}: episodes {missing[:5]} are not in {train['data_dir']}")
-    return PreparedRun(run.act, run.stats, [by_name[n] for n in run.data["train_episodes"]],
+    return PreparedRun(run.config, run.stats, [by_name[n] for n in run.data["train_episodes"]],
                        [by_name[n] for n in run.data["val_episodes"]])
 
 
@@ -376,15 +376,15 @@ def load_policy(
     from alohakit.policies.baselines.registry import baseline_policy, data_sized
 
     run = load_run(run_dir)
-    check_stats_fit(run.act, run.stats, str(run_dir))
-    model = build_model(run.act, run.name)
+    check_stats_fit(run.config, run.stats, str(run_dir))
+    model = build_model(run.config, run.name)
     load_weights(checkpoint_path(run_dir, checkpoint), model, data_sized(run.name))
     if run.name != "act":
-        return baseline_policy(run.name, model, run.act, run.stats, temporal_ensemble_m, query_every,
+        return baseline_policy(run.name, model, run.config, run.stats, temporal_ensemble_m, query_every,
                                device=str(resolve_device(device)), precision=precision)
     return ACTPolicy(
         model,
-        run.act,
+        run.config,
         run.stats,
         temporal_ensemble_m=temporal_ensemble_m,
         query_every=query_every,

@@ -46,7 +46,7 @@ def training_data(run) -> tuple[str | None, tuple[int, int] | None, list[int]]:
         return None, None, seeds
     with reader as f:
         task = f.attrs.get("task")
-        size = f.image(run.act.cameras[0], 0).shape[:2] if run.act.cameras else None
+        size = f.image(run.config.cameras[0], 0).shape[:2] if run.config.cameras else None
     return (str(task) if task else None), size, seeds
 
 
@@ -111,12 +111,12 @@ def run_eval(
     data_task, data_size, training_seeds = training_data(run)
     task = _pick_task(run_dir, task, data_task, rig)
     seeds = rollout_seeds(seed, episodes, training_seeds)
-    spec = _env_spec(run.act, task, data_size or run.act.image_size, video_size, episode_len, rig)
+    spec = _env_spec(run.config, task, data_size or run.config.image_size, video_size, episode_len, rig)
     cams, (height, width) = spec.cameras, (spec.height, spec.width)
     factory = functools.partial(load_policy, str(run_dir), checkpoint=checkpoint,
                                 temporal_ensemble_m=temporal_ensemble, query_every=query_every,
                                 device=device, precision=precision)
-    chunk_size = getattr(run.act, "chunk_size", None)  # None: one action per step (BeT, RT-1): mode "step"
+    chunk_size = getattr(run.config, "chunk_size", None)  # None: one action per step (BeT, RT-1): mode "step"
     mode = "step" if chunk_size is None else mode_name(temporal_ensemble, query_every)
     out = Path(out) if out is not None else Path(run_dir) / eval_results_name(checkpoint, mode)
     rollouts = evaluate(factory, spec, seeds, workers=workers, video_dir=out.with_suffix("") if videos else None,

@@ -204,19 +204,19 @@ def export_lerobot(run_dir: str | os.PathLike, out: str | os.PathLike, checkpoin
     run = load_run(run_dir)
     if getattr(run, "name", "act") != "act":
         raise ValueError(f"{run_dir}: policy {run.name!r}; only ACT runs export to LeRobot")
-    check_exportable(run.act)
+    check_exportable(run.config)
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"{out} exists and is not empty; choose a new output folder")
-    model = build_model(run.act)
+    model = build_model(run.config)
     load_weights(checkpoint_path(run_dir, checkpoint), model)
     out.mkdir(parents=True, exist_ok=True)
-    save_file(to_lerobot_state(model.state_dict(), run.act), str(out / "model.safetensors"))
-    (out / "config.json").write_text(json.dumps(lerobot_config(run.act), indent=4))
-    pre, post = _processors(run.act)
+    save_file(to_lerobot_state(model.state_dict(), run.config), str(out / "model.safetensors"))
+    (out / "config.json").write_text(json.dumps(lerobot_config(run.config), indent=4))
+    pre, post = _processors(run.config)
     (out / "policy_preprocessor.json").write_text(json.dumps(pre, indent=2))
     (out / "policy_postprocessor.json").write_text(json.dumps(post, indent=2))
-    stats = _stats_tensors(run.act, run.stats)
+    stats = _stats_tensors(run.config, run.stats)
     save_file(stats, str(out / PRE_STATS))
     save_file(stats, str(out / POST_STATS))
     return out
@@ -315,7 +315,7 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     data = {"dir": None, "format": "lerobot-checkpoint", "source": str(src.resolve()), "train_episodes": [],
             "val_episodes": [], "train_seeds": [], "val_seeds": []}
-    save_run(out, RunInfo(act=act, train={"imported_from": str(src.resolve())}, data=data, stats=stats))
+    save_run(out, RunInfo(config=act, train={"imported_from": str(src.resolve())}, data=data, stats=stats))
     for checkpoint in ("best", "last"):
         save_weights(checkpoint_path(out, checkpoint), model)
     return out

@@ -92,7 +92,7 @@ def _constant(step: int) -> float:
 def _datasets(run: PreparedRun, cfg: TrainConfig, dist: Dist, cameras=None, chunk_size=None):
     """Train and validation datasets; images held in memory if all of them fit the budget.
     `cameras` and `chunk_size` default to the config's (alohakit.train_baselines sets them)."""
-    act = run.act
+    act = run.config
     cameras = act.cameras if cameras is None else cameras
     chunk_size = act.chunk_size if chunk_size is None else chunk_size
     n_frames = sum(i.length for i in run.train_episodes + run.val_episodes)
@@ -237,7 +237,7 @@ def _setup(act: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dist: 
            device: torch.device) -> _Run:
     """Data, model, optimizer and loader of a new run, or of the run being resumed."""
     prepared = prepare_run(act, dataclasses.asdict(cfg), run_dir, resume, write=dist.main)
-    act = prepared.act
+    act = prepared.config
     if device.type == "cpu":
         keep_freed_memory()  # big activations reuse pages instead of faulting in new ones
     train_ds, val_ds, in_memory = _datasets(prepared, cfg, dist)

@@ -82,7 +82,7 @@ class _Job:
 
     def datasets(self, cfg: BaselineConfig | None = None, **kw):
         """(train, val or None, in_memory) ChunkDatasets of the split (alohakit.train._datasets)."""
-        prepared = self.prepared if cfg is None else dataclasses.replace(self.prepared, act=cfg)
+        prepared = self.prepared if cfg is None else dataclasses.replace(self.prepared, config=cfg)
         return _datasets(prepared, self.train, Dist.from_env(), **kw)
 
 
@@ -117,7 +117,7 @@ def train_baseline(name: str, cfg: BaselineConfig, train: TrainConfig, run_dir: 
     device = resolve_device(train.device)
     if device.type == "cpu":
         keep_freed_memory()
-    job = _Job(name, prepared.act, train, run_dir, prepared, device, resume, byol)
+    job = _Job(name, prepared.config, train, run_dir, prepared, device, resume, byol)
     return {"convmlp": _convmlp, "vinn": _vinn, "bet": _bet, "rt1": _rt1}[name](job)
 
 

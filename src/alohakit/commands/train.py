@@ -83,7 +83,7 @@ def _overrides(args: argparse.Namespace) -> tuple[dict, dict]:
 def _act_config(args: argparse.Namespace, stored) -> ACTConfig:
     overrides, _ = _overrides(args)
     if stored is not None and args.preset is None:
-        return dataclasses.replace(stored.act, **overrides)  # checked against the run in train()
+        return dataclasses.replace(stored.config, **overrides)  # checked against the run in train()
     return make_config(args.preset or "cpu", **overrides)
 
 
@@ -93,7 +93,7 @@ def _baseline_configs(args: argparse.Namespace, stored):
     overrides, byol_overrides = _overrides(args)
     if stored is not None and args.preset is None:
         byol = stored.stages.get("byol")
-        return (dataclasses.replace(stored.act, **overrides),
+        return (dataclasses.replace(stored.config, **overrides),
                 dataclasses.replace(byol, **byol_overrides) if byol is not None else None)
     preset = args.preset or "cpu"
     cfg = make_baseline_config(args.policy, preset, **overrides)
