@@ -41,22 +41,30 @@ def damaged_copies(data: bytes, n: int, seed: int):
         yield f"flip{i}", bytes(damaged)
 
 
-def raw_numbers(path: Path) -> dict | None:
-    """Every dataset and attribute read with plain h5py (no checks); None if unreadable."""
+def raw_numbers(path: Path, keys=None) -> dict | None:
+    """The attributes and the datasets named in ``keys`` (None: all) read with plain h5py (no
+    checks); None if unreadable. Reading only what the command reads keeps a damaged image
+    chunk, which replay never reads, from counting against replay."""
     out: dict = {}
+
+    def take(name, obj):
+        if isinstance(obj, h5py.Dataset) and (keys is None or name in keys):
+            out[name] = obj[()]
+
     try:
         with h5py.File(path, "r") as f:
             out.update({f"@{k}": v for k, v in f.attrs.items()})
-            f.visititems(lambda name, obj: out.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
+            f.visititems(take)
     except Exception:  # noqa: BLE001 - any failure means "not silently readable"
         return None
     return out
 
 
 def same(a: dict | None, b: dict, keys=None) -> bool:
-    if a is None or a.keys() != b.keys():
+    wanted = [k for k in b if keys is None or k.startswith("@") or k in keys]
+    if a is None or sorted(a) != sorted(wanted):
         return False
-    return all(np.array_equal(a[k], b[k]) for k in a if keys is None or k.startswith("@") or k in keys)
+    return all(np.array_equal(a[k], b[k]) for k in wanted)
 
 
 REPLAY_READS = ("observations/qpos", "action", "observations/env_state")
@@ -69,7 +77,7 @@ def classify(cmd: list[str], path: Path, original: dict, keys=None) -> str:
     if proc.returncode not in (0, 1) or (proc.returncode == 1 and "error" in proc.stderr + proc.stdout):
         text = (proc.stderr + proc.stdout).strip()
         return "clear" if str(path) in text and "\n" not in proc.stderr.strip() else "unclear"
-    return "harmless" if same(raw_numbers(path), original, keys) else "silent"
+    return "harmless" if same(raw_numbers(path, keys), original, keys) else "silent"
 
 
 def main() -> None:
