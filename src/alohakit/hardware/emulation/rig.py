@@ -22,6 +22,7 @@ import numpy as np
 from alohakit.hardware.arm import radians_to_ticks
 from alohakit.hardware.emulation.chain import MotorChainEmulator
 from alohakit.hardware.rig import SYNTHETIC_CAMERA, ArmSpec, RigConfig
+from alohakit.hardware.stored_config import expected_registers
 from alohakit.robot import DT, START_ARM_POSE
 
 log = logging.getLogger(__name__)
@@ -30,13 +31,28 @@ log = logging.getLogger(__name__)
 #: (six joint angles and the normalized gripper per arm, left first).
 Trajectory = Callable[[float], np.ndarray]
 GESTURE_OPEN_CYCLES = 10
+#: What the emulated motors hold at start: "aloha" the rig's table (hardware/stored_config.py,
+#: as on a configured kit), "factory" the e-manual's defaults (new motors, IDs and shadows set).
+PRESETS = ("aloha", "factory")
 
 
-def emulator_for(spec: ArmSpec, **options) -> MotorChainEmulator:
+def preset_registers(spec: ArmSpec, preset: str, gripper_current_limit: int | None = None) -> dict:
+    """Motor ID -> {register: value} an arm's emulated motors hold under ``preset``."""
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {PRESETS}, got {preset!r}")
+    return expected_registers(spec, gripper_current_limit) if preset == "aloha" else {}
+
+
+def emulator_for(spec: ArmSpec, preset: str = "aloha", gripper_current_limit: int | None = None,
+                 **options) -> MotorChainEmulator:
     """The emulated chain of one arm: every motor of the rig entry, shadows following
-    their master through Secondary_ID."""
+    their master through Secondary_ID, stored registers as ``preset`` says."""
     shadows = {i: j.master_id for j in spec.joints for i in j.ids[1:]}
-    return MotorChainEmulator(spec.motor_models, baudrate=spec.baudrate, secondary=shadows, **options)
+    emu = MotorChainEmulator(spec.motor_models, baudrate=spec.baudrate, secondary=shadows, **options)
+    for motor_id, registers in preset_registers(spec, preset, gripper_current_limit).items():
+        for name, value in registers.items():
+            emu._motor(motor_id).set(name, value)  # EEPROM as stored before power-on
+    return emu
 
 
 def scripted_trajectory(amplitude: float = 0.25, period_s: float = 4.0) -> Trajectory:
@@ -126,7 +142,7 @@ class LeaderPuppeteer:
 
 @contextlib.contextmanager
 def emulated_rig(rig: RigConfig, trajectory: Trajectory | None = None, operator: bool = True,
-                 **options):
+                 preset: str = "aloha", **options):
     """Start an emulator per arm (and the puppeteer when there are two leaders) and yield
     (rig pointing at the pseudo-terminals with synthetic cameras, {arm name: emulator}).
 
@@ -134,10 +150,12 @@ def emulated_rig(rig: RigConfig, trajectory: Trajectory | None = None, operator:
         rig: the rig to emulate.
         trajectory: the leaders' motion; None gives ``scripted_trajectory()``.
         operator: start the puppeteer (False: the leaders move only by ``set_position``).
+        preset: the motors' stored registers at start (PRESETS).
         options: passed to each MotorChainEmulator (fault timing, time constant).
     """
     with contextlib.ExitStack() as stack:
-        emulators = {name: stack.enter_context(emulator_for(spec, **options))
+        limit = rig.safety.gripper_current_limit
+        emulators = {name: stack.enter_context(emulator_for(spec, preset, limit, **options))
                      for name, spec in rig.arms.items()}
         emulated = rig.with_ports({name: emu.port for name, emu in emulators.items()})
         emulated = replace(emulated, name=f"{rig.name}_emulated",
