@@ -29,7 +29,7 @@ def _ticks(arm, angles):
 
 
 def test_opening_register_writes_exactly(guarded_rig):
-    with guarded_rig() as (rig, emus, leaders, followers):
+    with guarded_rig(gravity=False) as (rig, emus, leaders, followers):  # followers stay at 2048
         how = ceremony.opening(leaders, followers, current_limit=200, timeout_s=5)
         assert how == "gesture"  # the emulated operator closed both leader grippers
         for name in ("follower_left", "follower_right"):

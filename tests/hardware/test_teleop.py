@@ -32,7 +32,7 @@ def _place(emu, arm, angles):
 
 
 def test_leader_joints_and_gripper_reach_the_follower(guarded_rig):
-    with guarded_rig(operator=False) as (rig, emus, leaders, followers):
+    with guarded_rig(operator=False, gravity=False) as (rig, emus, leaders, followers):
         _start(leaders, followers)
         lead = np.array([0.05, -0.03, 0.04, 0.02, -0.05, 0.06, -0.38])  # gripper -> +0.026 rad
         for g, name in zip(leaders, ("leader_left", "leader_right")):

@@ -29,13 +29,16 @@ from alohakit.hardware.dynamixel.protocol import (
     StatusError,
     encode_status,
 )
-from alohakit.hardware.dynamixel.registers import BAUD_RATES, control_table
-from alohakit.hardware.emulation.motor import EmulatedMotor
-from alohakit.hardware.emulation.wire import Transaction, bus_time_s, open_raw_pty
+from alohakit.hardware.dynamixel.registers import BAUD_RATES
+from alohakit.hardware.emulation.faults import FAULTS, Faults, mangle
+from alohakit.hardware.emulation.motor import EmulatedMotor, check_chain
+from alohakit.hardware.emulation.wire import LatencyTimer, Outbox, Transaction, bus_time_s, open_raw_pty
 
 log = logging.getLogger(__name__)
 
-FAULTS = ("drop_reply", "corrupt_crc", "late_reply", "silent")
+#: Instructions a motor still answers at each Status_Return_Level (0: PING only, 1: and
+#: READ, 2: all; https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#status-return-level68).
+_ANSWERED = {0: {Instruction.PING}, 1: {Instruction.PING, Instruction.READ, Instruction.SYNC_READ}}
 
 
 class MotorChainEmulator:
@@ -48,10 +51,21 @@ class MotorChainEmulator:
         secondary: shadow ID -> master ID; sets the shadow's Secondary_ID.
         time_constant_s: the first-order lag of the position response.
         late_reply_s: how late a "late_reply" fault answers; longer than the host's timeout
-            (dynamixel-sdk adds the packet's wire time to alohakit's 10 ms default).
+            (dynamixel-sdk adds the packet's wire time to alohakit's 10 ms default), so it
+            arrives while the host waits for its next request's reply.
         boot_s: how long a motor stays silent after a REBOOT.
         max_log: :attr:`writes` and :attr:`transactions` keep at most this many entries
             (the oldest half is dropped when full), so a long session does not grow forever.
+        stored: motor ID -> {register: value} the motor holds at power-on, on top of the
+            factory values (EEPROM as written by a setup tool, e.g. Drive_Mode, limits,
+            Return_Delay_Time; RAM values as after the host's start-up writes).
+        latency_timer_ms: the USB adapter's latency timer: every reply reaches the host
+            this long after its last byte left the motors (FTDI default 16, ALOHA's udev
+            rule 1; 0: no adapter, a bare pty).
+        sysfs_root: publish the latency timer as ``<root>/<tty>/latency_timer`` (the
+            layout of /sys/bus/usb-serial/devices) and follow what the host writes there.
+        gravity: motor ID -> (ticks/s, resting tick): with torque off the shaft drifts at
+            that rate until it rests (a follower's shoulder and elbow sag to the table).
 
     Attributes:
         writes: (motor_id, register_name, value) for every register write received, in
@@ -68,37 +82,31 @@ class MotorChainEmulator:
         late_reply_s: float = 0.015,
         boot_s: float = 0.05,
         max_log: int = 100_000,
+        stored: dict[int, dict[str, int]] | None = None,
+        latency_timer_ms: float = 0.0,
+        sysfs_root=None,
+        gravity: dict[int, tuple[float, float]] | None = None,
     ):
-        bauds = {bps: value for value, bps in BAUD_RATES.items()}
-        if baudrate not in bauds:
-            raise ValueError(f"baudrate {baudrate} is not a Dynamixel rate; choose from {sorted(bauds)}")
-        if not motors:
-            raise ValueError("an emulated chain needs at least one motor")
-        for motor_id, model in motors.items():
-            if not 0 <= motor_id <= 252:
-                raise ValueError(f"motor ID must be 0..252, got {motor_id}")
-            control_table(model)  # ValueError naming the known models
-        secondary = secondary or {}
-        for shadow, master in secondary.items():
-            if shadow not in motors:
-                raise ValueError(f"secondary: shadow ID {shadow} is not among the motors {sorted(motors)}")
-            if not 0 <= master <= 252 or master == shadow:
-                raise ValueError(f"secondary: master ID for {shadow} must be another ID 0..252, got {master}")
-        if time_constant_s <= 0:
-            raise ValueError(f"time_constant_s must be > 0, got {time_constant_s}")
+        secondary, stored = secondary or {}, stored or {}
+        baud_value = check_chain(motors, baudrate, secondary, time_constant_s, stored)
+        self.latency = LatencyTimer(latency_timer_ms, sysfs_root)
         self.baudrate = baudrate
         self.late_reply_s = late_reply_s
         self.boot_s = boot_s
         self.max_log = max_log
         now = time.monotonic()
-        self._motors = [EmulatedMotor(i, m, bauds[baudrate], time_constant_s, now) for i, m in sorted(motors.items())]
-        for motor in self._motors:
-            if motor.motor_id in secondary:
-                motor.set("Secondary_ID", secondary[motor.motor_id])
+        self._motors = [EmulatedMotor(i, m, baud_value, time_constant_s, now,
+                                      {**({"Secondary_ID": secondary[i]} if i in secondary else {}),
+                                       **stored.get(i, {})})
+                        for i, m in sorted(motors.items())]
+        for motor_id, fall in (gravity or {}).items():
+            self._motor(motor_id).gravity = fall
+        self._outbox = Outbox()
+        self._last_reply: dict[int, bytes] = {}
         self.writes: list[tuple[int, str, int]] = []
         self.transactions: list[Transaction] = []
         self._bytes_received = 0
-        self._faults: list[list] = []  # [fault, motor_id or None, remaining or None]
+        self._faults = Faults()
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -112,6 +120,7 @@ class MotorChainEmulator:
         if self._thread is not None:
             raise RuntimeError("emulator already started")
         self._master, self._slave, self.port = open_raw_pty(self.baudrate)
+        self.latency.publish(self.port)
         self._stop.clear()
         self._thread = threading.Thread(target=self._serve, name=f"dxl-emulator {self.port}", daemon=True)
         self._thread.start()
@@ -142,22 +151,27 @@ class MotorChainEmulator:
         Args:
             fault: ``"drop_reply"`` (act, but send nothing), ``"corrupt_crc"`` (reply with a
                 wrong CRC), ``"late_reply"`` (reply after ``late_reply_s``), ``"silent"``
-                (ignore everything, as if unplugged).
+                (ignore everything, as if unplugged), ``"long_reply"`` (a well-formed reply
+                with more data than asked: 4 extra bytes first, as a longer read's answer),
+                ``"short_reply"`` (the reply cut short: its last 3 bytes never come),
+                ``"stale_reply"`` (now, unasked: the motor's previous reply again, as a reply
+                to a request the host abandoned sits in its input; ``count`` copies).
             motor_id: the motor, or None for whichever motor replies next (for ``"silent"``:
                 all motors).
             count: how many replies (packets for ``"silent"``) it affects; None means 1 for
                 the reply faults and until :meth:`clear_faults` for ``"silent"``.
         """
-        if fault not in FAULTS:
-            raise ValueError(f"unknown fault {fault!r}; choose from {FAULTS}")
+        fault, count = self._faults.check(fault, count)
         if motor_id is not None:
             self._motor(motor_id)
-        if count is None:
-            count = None if fault == "silent" else 1
-        elif count < 1:
-            raise ValueError(f"count must be >= 1 or None, got {count}")
         with self._lock:
-            self._faults.append([fault, motor_id, count])
+            if fault == "stale_reply":
+                motor = self._motor(motor_id) if motor_id is not None else self._motors[0]
+                reply = self._last_reply.get(motor.motor_id) or encode_status(motor.motor_id, 0, bytes(4))
+                self._outbox.add(time.monotonic(), reply * count)
+                os.write(self._master, self._outbox.pop_due(time.monotonic()))  # now, not at the next wake-up
+                return
+            self._faults.add(fault, motor_id, count)
 
     def clear_faults(self) -> None:
         with self._lock:
@@ -222,7 +236,14 @@ class MotorChainEmulator:
     def _serve(self) -> None:
         reader = PacketReader()
         while not self._stop.is_set():
-            ready, _, _ = select.select([self._master], [], [], 0.05)
+            with self._lock:
+                due = self._outbox.next_due()
+            wait = 0.05 if due is None else min(0.05, max(0.0, due - time.monotonic()))
+            ready, _, _ = select.select([self._master], [], [], wait)
+            with self._lock:
+                out = self._outbox.pop_due(time.monotonic())
+                if out:
+                    os.write(self._master, out)
             if not ready:
                 continue
             # Read and handle under the lock, so drain() never sees bytes read but unhandled.
@@ -256,31 +277,12 @@ class MotorChainEmulator:
         replies, brought up to date; silent motors are left out."""
         out = []
         for motor, primary in route.get(target, ()):
-            if self._silent(motor):
+            if self._faults.silent(motor.motor_id):
                 continue
             motor.update(now)
             motor.last_comm_s = now
             out.append((motor, primary))
         return out
-
-    def _silent(self, motor: EmulatedMotor) -> bool:
-        for fault in self._faults:
-            if fault[0] == "silent" and fault[1] in (None, motor.motor_id):
-                if fault[2] is not None:
-                    fault[2] -= 1
-                    if fault[2] == 0:
-                        self._faults.remove(fault)
-                return True
-        return False
-
-    def _take_fault(self, motor_id: int) -> str | None:
-        for fault in self._faults:
-            if fault[0] != "silent" and fault[1] in (None, motor_id):
-                fault[2] -= 1
-                if fault[2] == 0:
-                    self._faults.remove(fault)
-                return fault[0]
-        return None
 
     def _handle(self, raw: bytes, packet: Packet | PacketError, now: float) -> None:
         replies: list[tuple[EmulatedMotor, bytes]] = []
@@ -354,28 +356,36 @@ class MotorChainEmulator:
                 self._write(motor, motor_id, address, data)
 
     def _send(self, replies: list[tuple[EmulatedMotor, bytes]], record: Transaction) -> None:
-        # Decide every reply's fate and log the transaction before writing, so a host that
-        # has its replies always finds the record.
-        out: list[tuple[bytes, bool]] = []  # (bytes, late)
+        """Schedule the replies: each reaches the host after the instruction's and the
+        earlier replies' wire time, its motor's Return_Delay_Time and the adapter's latency
+        timer. Every reply's fate is decided and the transaction logged first, so a host
+        that has its replies always finds the record."""
+        out: list[tuple[bytes, bool, EmulatedMotor]] = []  # (bytes, late, motor)
         delays_us = 0.0
         for motor, reply in replies:
-            fault = self._take_fault(motor.motor_id)
+            level = motor.get("Status_Return_Level")
+            if level < 2 and record.instruction not in _ANSWERED.get(level, ()):
+                continue  # the motor acts but does not answer
+            fault = self._faults.take(motor.motor_id)
             if fault == "drop_reply":
                 continue
-            if fault == "corrupt_crc":
-                reply = reply[:-1] + bytes((reply[-1] ^ 0xFF,))
-            out.append((reply, fault == "late_reply"))
+            reply = mangle(fault, reply)
+            if fault is None:
+                self._last_reply[motor.motor_id] = reply
+            out.append((reply, fault == "late_reply", motor))
             delays_us += 2.0 * motor.get("Return_Delay_Time")  # units of 2 us
-        n_out = sum(len(reply) for reply, _ in out)
+        n_out = sum(len(reply) for reply, _, _ in out)
         wire = self.bus_time_s(record.bytes_in, n_out, delays_us)
         done = Transaction(
             record.received_s, record.instruction, record.motor_id, record.bytes_in, n_out, len(out), wire
         )
         self._log(self.transactions, [done])
-        for reply, late in out:
-            if late:
-                time.sleep(self.late_reply_s)
-            os.write(self._master, reply)
+        latency_s = self.latency.current_ms() / 1000
+        elapsed = self.bus_time_s(record.bytes_in, 0)
+        for reply, late, motor in out:
+            elapsed += self.bus_time_s(0, len(reply), 2.0 * motor.get("Return_Delay_Time"))
+            due = record.received_s + elapsed + latency_s + (self.late_reply_s if late else 0.0)
+            self._outbox.add(due, reply)
 
     def _log(self, log_list: list, entries: list) -> None:
         log_list.extend(entries)

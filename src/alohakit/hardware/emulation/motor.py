@@ -35,6 +35,9 @@ _POSITION_MODES = (
     OperatingMode.CURRENT_BASED_POSITION,
 )
 _GOALS = ("Goal_PWM", "Goal_Current", "Goal_Velocity", "Goal_Position")
+#: RAM registers the motor computes itself; a stored value for them is not applied at boot.
+_MEASURED_HERE = frozenset({"Present_Position", "Present_Velocity", "Present_Current", "Present_Load",
+                            "Moving", "Realtime_Tick", "Goal_Position", "Torque_Enable"})
 
 #: Factory values (e-manual) that differ from 0; Baud_Rate and ID come from the emulator.
 _DEFAULTS = {
@@ -71,7 +74,8 @@ _MODES = {  # operating modes each model accepts
 class EmulatedMotor:
     """One motor: its control table bytes and its physical state."""
 
-    def __init__(self, motor_id: int, model: str, baud_value: int, time_constant_s: float, now: float):
+    def __init__(self, motor_id: int, model: str, baud_value: int, time_constant_s: float, now: float,
+                 stored: dict[str, int] | None = None):
         self.model = model
         self.table = control_table(model)
         self._registers = {name: Register(name, a, size) for name, (a, size) in self.table.items()}
@@ -82,6 +86,8 @@ class EmulatedMotor:
         self.updated_s = now
         self.last_comm_s = now
         self.booting_until_s = 0.0
+        #: torque off: (ticks/s, resting tick) Present_Position drifts at until it rests (gravity)
+        self.gravity: tuple[float, float] | None = None
         self.set("Model_Number", MODEL_NUMBERS[model])
         self.set("ID", motor_id)
         self.set("Baud_Rate", baud_value)
@@ -89,6 +95,9 @@ class EmulatedMotor:
             self.set(name, value)
         if self.has("Current_Limit"):
             self.set("Current_Limit", _CURRENT_LIMITS[model])
+        self._stored = dict(stored or {})
+        for name, value in self._stored.items():  # the values this motor kept (EEPROM) or was given
+            self.set(name, value)
         self.reset_ram()
 
     def reg(self, name: str) -> Register:
@@ -119,11 +128,26 @@ class EmulatedMotor:
                 self.set(name, value)
         if self.has("Goal_Current"):
             self.set("Goal_Current", self.get("Current_Limit"))
-        self.set("Goal_Position", round(self.position))
+        for name, value in self._stored.items():
+            if self.reg(name).address >= EEPROM_END and name not in _MEASURED_HERE:
+                self.set(name, value)
+        self.set("Goal_Position", round(self.to_register(self.position)))
         self.velocity = 0.0
         self._publish()
 
     # --- physics -------------------------------------------------------------------------
+
+    def to_register(self, shaft: float) -> float:
+        """Shaft position (ticks) -> Present_Position: Drive_Mode bit 0 reverses the direction
+        (a mirror about the centre tick here) and Homing_Offset is added
+        (https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#drive-mode10, #homing-offset20)."""
+        reverse = self.get("Drive_Mode") & 1
+        return (_TICKS_PER_TURN - shaft if reverse else shaft) + self.get("Homing_Offset")
+
+    def to_shaft(self, value: float) -> float:
+        """Present_Position or Goal_Position -> shaft position (the inverse of to_register)."""
+        value -= self.get("Homing_Offset")
+        return _TICKS_PER_TURN - value if self.get("Drive_Mode") & 1 else value
 
     def update(self, now: float) -> None:
         """Advance the motor to ``now``; fire the bus watchdog at its deadline if it expired."""
@@ -132,7 +156,7 @@ class EmulatedMotor:
             deadline = self.last_comm_s + watchdog * 0.020
             if now > deadline:
                 self._advance(max(deadline, self.updated_s))
-                self.set("Goal_Position", round(self.position))
+                self.set("Goal_Position", round(self.to_register(self.position)))
                 self.set("Bus_Watchdog", -1)
                 log.info("emulated motor %d: bus watchdog fired, motor stopped", self.motor_id)
         self._advance(now)
@@ -141,13 +165,20 @@ class EmulatedMotor:
         dt = max(0.0, now - self.updated_s)
         self.updated_s = now
         mode = self.get("Operating_Mode")
-        if not self.get("Torque_Enable") or mode not in (*_POSITION_MODES, OperatingMode.VELOCITY):
+        if not self.get("Torque_Enable") and self.gravity is not None:
+            rate, floor = self.gravity  # Present_Position sags toward the table until it rests
+            now_at = self.to_register(self.position)
+            moved = min(now_at + rate * dt, floor) if rate > 0 else max(now_at + rate * dt, floor)
+            self.velocity = (self.to_shaft(moved) - self.position) / dt if dt > 0 else 0.0
+            self.position = self.to_shaft(moved)
+        elif not self.get("Torque_Enable") or mode not in (*_POSITION_MODES, OperatingMode.VELOCITY):
             self.velocity = 0.0
         elif mode == OperatingMode.VELOCITY:
-            self.velocity = self.get("Goal_Velocity") * _VELOCITY_UNIT_RPM * _TICKS_PER_TURN / 60
+            sign = -1 if self.get("Drive_Mode") & 1 else 1
+            self.velocity = sign * self.get("Goal_Velocity") * _VELOCITY_UNIT_RPM * _TICKS_PER_TURN / 60
             self.position += self.velocity * dt
         else:
-            goal = self.get("Goal_Position")
+            goal = self.to_shaft(self.get("Goal_Position"))
             # Exact first-order lag: x(t) = goal + (x0 - goal) exp(-t / tau).
             self.position = goal + (self.position - goal) * math.exp(-dt / self.time_constant_s)
             self.velocity = (goal - self.position) / self.time_constant_s
@@ -155,13 +186,14 @@ class EmulatedMotor:
 
     def _publish(self) -> None:
         """Write the Present_* registers from the physical state."""
-        self.set("Present_Position", round(self.position))
-        velocity_units = round(self.velocity * 60 / _TICKS_PER_TURN / _VELOCITY_UNIT_RPM)
+        sign = -1 if self.get("Drive_Mode") & 1 else 1
+        self.set("Present_Position", round(self.to_register(self.position)))
+        velocity_units = sign * round(self.velocity * 60 / _TICKS_PER_TURN / _VELOCITY_UNIT_RPM)
         self.set("Present_Velocity", velocity_units)
         self.set("Moving", int(abs(velocity_units) > self.get("Moving_Threshold")))
         effort = 0.0
         if self.get("Torque_Enable") and self.get("Operating_Mode") in _POSITION_MODES:
-            effort = (self.get("Goal_Position") - self.position) * _CURRENT_UNITS_PER_TICK
+            effort = (self.get("Goal_Position") - self.get("Present_Position")) * _CURRENT_UNITS_PER_TICK
         if self.has("Present_Current"):
             limit = self.get("Current_Limit")
             if self.get("Operating_Mode") == OperatingMode.CURRENT_BASED_POSITION:
@@ -228,14 +260,15 @@ class EmulatedMotor:
         if r.name == "Torque_Enable":
             if self.get("Hardware_Error_Status"):
                 return  # torque stays off until a reboot
-            if value and not self.get("Torque_Enable"):
-                self.set("Goal_Position", round(self.position))
+            # Torque on keeps the last Goal_Position the motor was given (the hardware does
+            # not reset it to the present position): a host that does not set the goal first
+            # sees the arm jump to it.
         self.set(r.name, value)
         self._publish()
 
     def place(self, ticks: float) -> None:
-        """Move the motor by hand (the physical position, not a goal)."""
-        self.position = float(ticks)
+        """Move the motor by hand to ``ticks`` as Present_Position would read them."""
+        self.position = float(self.to_shaft(ticks))
         self.velocity = 0.0
         self._publish()
 
@@ -243,3 +276,32 @@ class EmulatedMotor:
         self.set("Hardware_Error_Status", self.get("Hardware_Error_Status") | HardwareError.OVERLOAD)
         self.set("Torque_Enable", 0)
         self._publish()
+
+
+
+def check_chain(motors: dict[int, str], baudrate: int, secondary: dict[int, int], time_constant_s: float,
+                stored: dict[int, dict[str, int]]) -> int:
+    """ValueError naming what is wrong with an emulated chain's options; returns the
+    Baud_Rate register value of ``baudrate``."""
+    bauds = {bps: value for value, bps in BAUD_RATES.items()}
+    if baudrate not in bauds:
+        raise ValueError(f"baudrate {baudrate} is not a Dynamixel rate; choose from {sorted(bauds)}")
+    if not motors:
+        raise ValueError("an emulated chain needs at least one motor")
+    for motor_id, model in motors.items():
+        if not 0 <= motor_id <= 252:
+            raise ValueError(f"motor ID must be 0..252, got {motor_id}")
+        control_table(model)  # ValueError naming the known models
+    for shadow, master in secondary.items():
+        if shadow not in motors:
+            raise ValueError(f"secondary: shadow ID {shadow} is not among the motors {sorted(motors)}")
+        if not 0 <= master <= 252 or master == shadow:
+            raise ValueError(f"secondary: master ID for {shadow} must be another ID 0..252, got {master}")
+    if time_constant_s <= 0:
+        raise ValueError(f"time_constant_s must be > 0, got {time_constant_s}")
+    for motor_id, values in stored.items():
+        if motor_id not in motors:
+            raise ValueError(f"stored: motor ID {motor_id} is not among the motors {sorted(motors)}")
+        for name in values:
+            register(motors[motor_id], name)  # ValueError naming the valid registers
+    return bauds[baudrate]

@@ -43,16 +43,54 @@ def preset_registers(spec: ArmSpec, preset: str, gripper_current_limit: int | No
     return expected_registers(spec, gripper_current_limit) if preset == "aloha" else {}
 
 
-def emulator_for(spec: ArmSpec, preset: str = "aloha", gripper_current_limit: int | None = None,
-                 **options) -> MotorChainEmulator:
-    """The emulated chain of one arm: every motor of the rig entry, shadows following
-    their master through Secondary_ID, stored registers as ``preset`` says."""
-    shadows = {i: j.master_id for j in spec.joints for i in j.ids[1:]}
-    emu = MotorChainEmulator(spec.motor_models, baudrate=spec.baudrate, secondary=shadows, **options)
-    for motor_id, registers in preset_registers(spec, preset, gripper_current_limit).items():
-        for name, value in registers.items():
-            emu._motor(motor_id).set(name, value)  # EEPROM as stored before power-on
-    return emu
+#: Presets of the motors' stored registers: "factory" is every motor as delivered (a
+#: replaced motor: Secondary_ID 255, Return_Delay_Time 250, Drive_Mode 0, limits 0..4095;
+#: only ID and Baud_Rate set so the bus finds it); "aloha" is what the rig expects
+#: (hardware/stored_config.py's expected_registers); None the factory values with the
+#: shadows following their masters.
+PRESETS = (None, "factory", "aloha")
+#: Gravity on a follower with torque off: the shoulder and elbow sag at this rate (about 3
+#: degrees per 100 ms) toward the angles where the arm lies on the table (rad).
+GRAVITY_RAD_S = 0.5
+TABLE_POSE = {"shoulder": 0.6, "elbow": 1.55}
+
+
+def stored_registers(spec: ArmSpec, preset: str | None) -> dict[int, dict[str, int]]:
+    """Motor ID -> {register: value} an arm's motors hold at power-on under ``preset``."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose from {PRESETS}")
+    if preset == "aloha":
+        from alohakit.hardware.stored_config import expected_registers  # the rig's expected table
+
+        return {i: dict(values) for i, values in expected_registers(spec).items()}
+    if preset == "factory":
+        return {i: {"Secondary_ID": 255} for i in spec.motor_models}
+    return {i: {"Secondary_ID": j.master_id} for j in spec.joints for i in j.ids[1:]}
+
+
+def gravity_for(spec: ArmSpec) -> dict[int, tuple[float, float]]:
+    """A follower's shoulder and elbow motors (shadows too) -> (ticks/s, resting tick)."""
+    if spec.role != "follower":
+        return {}
+    out = {}
+    for name, rest in TABLE_POSE.items():
+        joint = spec.joint(name)
+        floor = float(radians_to_ticks(rest, joint.direction, joint.offset))
+        rate = GRAVITY_RAD_S / (2 * math.pi / 4096) * joint.direction
+        out.update({i: (rate, floor) for i in joint.ids})
+    return out
+
+
+def emulator_for(spec: ArmSpec, preset: str | None = None, stored: dict[int, dict[str, int]] | None = None,
+                 gravity: bool = True, **options) -> MotorChainEmulator:
+    """The emulated chain of one arm: every motor of the rig entry with the stored
+    registers of ``preset`` (and ``stored`` on top), a follower's shoulder and elbow
+    falling under gravity when torque is off."""
+    registers = stored_registers(spec, preset)
+    for motor_id, values in (stored or {}).items():
+        registers.setdefault(motor_id, {}).update(values)
+    return MotorChainEmulator(spec.motor_models, baudrate=spec.baudrate, stored=registers,
+                              gravity=gravity_for(spec) if gravity else None, **options)
 
 
 def scripted_trajectory(amplitude: float = 0.25, period_s: float = 4.0) -> Trajectory:
@@ -142,7 +180,8 @@ class LeaderPuppeteer:
 
 @contextlib.contextmanager
 def emulated_rig(rig: RigConfig, trajectory: Trajectory | None = None, operator: bool = True,
-                 preset: str = "aloha", **options):
+                 preset: str | None = None, stored: dict[str, dict[int, dict[str, int]]] | None = None,
+                 gravity: bool = True, **options):
     """Start an emulator per arm (and the puppeteer when there are two leaders) and yield
     (rig pointing at the pseudo-terminals with synthetic cameras, {arm name: emulator}).
 
@@ -150,12 +189,19 @@ def emulated_rig(rig: RigConfig, trajectory: Trajectory | None = None, operator:
         rig: the rig to emulate.
         trajectory: the leaders' motion; None gives ``scripted_trajectory()``.
         operator: start the puppeteer (False: the leaders move only by ``set_position``).
-        preset: the motors' stored registers at start (PRESETS).
-        options: passed to each MotorChainEmulator (fault timing, time constant).
+        preset: the motors' stored registers (PRESETS).
+        stored: arm name -> motor ID -> {register: value} on top of the preset.
+        gravity: the followers' shoulders and elbows fall with torque off (False: a test
+            that needs them to stay where they are before the torque goes on).
+        options: passed to each MotorChainEmulator (fault timing, time constant,
+            latency_timer_ms, sysfs_root).
     """
+    for name in stored or {}:
+        if name not in rig.arms:
+            raise ValueError(f"stored: no arm {name!r} in rig {rig.name}; arms: {sorted(rig.arms)}")
     with contextlib.ExitStack() as stack:
-        limit = rig.safety.gripper_current_limit
-        emulators = {name: stack.enter_context(emulator_for(spec, preset, limit, **options))
+        emulators = {name: stack.enter_context(
+            emulator_for(spec, preset, (stored or {}).get(name), gravity, **options))
                      for name, spec in rig.arms.items()}
         emulated = rig.with_ports({name: emu.port for name, emu in emulators.items()})
         emulated = replace(emulated, name=f"{rig.name}_emulated",
