@@ -80,12 +80,19 @@ def test_state_and_goals_on_the_emulator():
 def test_wrong_model_and_missing_motor_are_named():
     spec = load_rig().arms["follower_left"]
     models = dict(spec.motor_models)
-    models[7] = "XM430-W350"  # the rig says XM540-W270
+    models[7] = "XM430-W350"  # the rig says XM540-W270: the same control table, a warning
+    models[6] = "XL430-W250"  # another table: refused
     from alohakit.hardware.emulation.chain import MotorChainEmulator
 
     with MotorChainEmulator(models) as emu, DynamixelBus(emu.port) as bus:
-        with pytest.raises(ValueError, match="motor 7 is a XM430-W350, the rig file says XM540-W270"):
+        with pytest.raises(ValueError, match=r"motor 6 \(forearm_roll\) is a XL430-W250, the rig file says "
+                                             r"XM540-W270; under \[arms.follower_left.joints\] change the line"):
             Arm(spec, bus).check_motors()
+    models[6] = "XM540-W270"
+    with MotorChainEmulator(models) as emu, DynamixelBus(emu.port) as bus:
+        (warning,) = Arm(spec, bus).check_motors()
+        assert "motor 7 (wrist_angle) is a XM430-W350, the rig file says XM540-W270" in warning
+        assert "'wrist_angle = { ids = [7], model = \"XM540-W270\", ... }' to model = \"XM430-W350\"" in warning
     models.pop(8)
     with MotorChainEmulator(models) as emu:
         from dataclasses import replace

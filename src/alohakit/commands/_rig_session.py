@@ -27,6 +27,9 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                         help="motor reply timeout beyond the wire time, per attempt (default 10)")
     parser.add_argument("--retries", type=int, default=2,
                         help="retries of a failed motor transaction before the safe stop (default 2)")
+    parser.add_argument("--fix", action="store_true",
+                        help="write the motors' stored registers that differ from the rig's table "
+                             "(torque off one joint at a time: support the arms) instead of refusing")
 
 
 def bus_options(args: argparse.Namespace) -> dict:
@@ -35,7 +38,7 @@ def bus_options(args: argparse.Namespace) -> dict:
         raise ValueError(f"--timeout-ms must be > 0, got {args.timeout_ms:g}")
     if args.retries < 0:
         raise ValueError(f"--retries must be >= 0, got {args.retries}")
-    return {"timeout_ms": args.timeout_ms, "retries": args.retries}
+    return {"timeout_ms": args.timeout_ms, "retries": args.retries, "fix": getattr(args, "fix", False)}
 
 
 def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
@@ -93,7 +96,7 @@ def run_sim_session(args: argparse.Namespace, rig: RigConfig, settings: RecordSe
     from alohakit.sim import make_env
 
     env = make_env(spec)
-    with open_arms(list(rig.pair("leader")), **options) as arms:
+    with open_arms(list(rig.pair("leader")), safety=rig.safety, **options) as arms:
         leaders = [GuardedArm(a, rig.safety) for a in arms]
         view = make_view(args.view, env, args.view_file)
         if args.view == "file":

@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="emulated motors' position lag in seconds (default 0.05)")
     parser.add_argument("--seconds", type=float, default=None,
                         help="stop after this long (default: until Ctrl-C)")
+    parser.add_argument("--preset", choices=("aloha", "factory"), default="aloha",
+                        help="the motors' stored registers: aloha, a configured kit (default), or "
+                             "factory, new motors (teleop --fix or alohakit doctor then have work to do)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         trajectory = recorded_trajectory(EpisodeFile(args.leader_trajectory).action)
     else:
         trajectory = scripted_trajectory(period_s=args.period)
-    with emulated_rig(rig, trajectory, time_constant_s=args.time_constant) as (emulated, emulators):
+    with emulated_rig(rig, trajectory, time_constant_s=args.time_constant, preset=args.preset) as (emulated, emulators):
         path = save_rig(emulated, out)
         print(f"emulating {len(emulators)} arms of {rig.name}:")
         for name, emu in emulators.items():

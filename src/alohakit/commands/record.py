@@ -81,7 +81,7 @@ def _record_real(args, rig, settings, keys):
     cameras = rig_cameras(rig.cameras, tuple(args.cameras) if args.cameras else None,
                           rig.safety.camera_stale_ms / 1e3, args.height, args.width)
     specs = [*rig.pair("leader"), *rig.pair("follower")]
-    with open_arms(specs, **bus_options(args)) as arms, cameras:
+    with open_arms(specs, safety=rig.safety, **bus_options(args)) as arms, cameras:
         guards = [GuardedArm(a, rig.safety) for a in arms]
         return record_session(guards[:2], guards[2:], cameras, settings,
                               rig.safety.gripper_current_limit, keys, say=print)

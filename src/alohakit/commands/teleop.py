@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_real(args: argparse.Namespace, rig, options: dict) -> None:
     specs = [*rig.pair("leader"), *rig.pair("follower")]
-    with open_arms(specs, **options) as arms:
+    with open_arms(specs, safety=rig.safety, **options) as arms:
         guards = [GuardedArm(a, rig.safety) for a in arms]
         leaders, followers = guards[:2], guards[2:]
         print("opening: arms to the start pose; then close both leader grippers (or press Enter)")

@@ -20,8 +20,8 @@ import numpy as np
 
 from alohakit.hardware.dynamixel.bus import DynamixelBus
 from alohakit.hardware.dynamixel.errors import MotorCommError
-from alohakit.hardware.dynamixel.registers import MODEL_NAMES, OperatingMode
-from alohakit.hardware.rig import JOINTS, ArmSpec
+from alohakit.hardware.dynamixel.registers import CONTROL_TABLES, MODEL_NAMES, OperatingMode
+from alohakit.hardware.rig import JOINTS, ArmSpec, SafetyConfig
 
 log = logging.getLogger(__name__)
 
@@ -128,12 +128,14 @@ class Arm:
         qvel[6] = state.velocity[6] / self.spec.gripper_joint.span
         return qpos, qvel, state.current.copy()
 
-    def check_motors(self) -> None:
+    def check_motors(self) -> list[str]:
         """Ping every motor of the arm (shadows too) and compare the models with the rig.
+        Another X series model with the same control table (XM430-W350 for XM540-W270, XC430-W150
+        for XL430-W250) is logged as a warning naming the rig line to change, and returned.
 
         Raises:
             ConnectionError: a motor does not answer.
-            ValueError: a motor is another model than the rig says.
+            ValueError: a motor is a model whose control table differs from the rig's.
         """
         expected = self.spec.motor_models
         found, missing = {}, []
@@ -146,23 +148,45 @@ class Arm:
             raise ConnectionError(
                 f"arm {self.name} on {self.spec.port}: motors {missing} do not answer; check "
                 f"power and cables, or the IDs under [arms.{self.name}.joints] in the rig file")
+        warnings = []
         for motor_id, number in found.items():
             model = MODEL_NAMES.get(number, f"model number {number}")
-            if model != expected[motor_id]:
-                raise ValueError(
-                    f"arm {self.name} on {self.spec.port}: motor {motor_id} is a {model}, the "
-                    f"rig file says {expected[motor_id]}; fix its model in the rig file")
+            if model == expected[motor_id]:
+                continue
+            joint = next(j for j in self.spec.joints if motor_id in j.ids)
+            line = (f"under [arms.{self.name}.joints] change the line '{joint.name} = {{ ids = {list(joint.ids)}, "
+                    f"model = \"{joint.model}\", ... }}' to model = \"{model}\"")
+            if CONTROL_TABLES.get(model) is not CONTROL_TABLES[expected[motor_id]]:
+                raise ValueError(f"arm {self.name} on {self.spec.port}: motor {motor_id} ({joint.name}) is a "
+                                 f"{model}, the rig file says {expected[motor_id]}; {line}")
+            warnings.append(f"arm {self.name}: motor {motor_id} ({joint.name}) is a {model}, the rig file "
+                            f"says {expected[motor_id]} (same control table, going on); {line}")
+            log.warning("%s", warnings[-1])
+        return warnings
 
 
 @contextlib.contextmanager
-def open_arms(specs: list[ArmSpec], check: bool = True, **bus_options):
+def open_arms(specs: list[ArmSpec], check: bool = True, safety: SafetyConfig | None = None,
+              fix: bool = False, say=print, **bus_options):
     """Open one bus per arm (each arm has its own USB port) and yield the Arms.
 
     Args:
         specs: the arms to open.
-        check: ping every motor and compare the models with the rig first.
+        check: ping every motor and compare the models with the rig, then read every
+            motor's stored registers and compare them with the rig's table
+            (hardware/stored_config.py); the arm's joint limits are narrowed to the motors'
+            own position limits.
+        safety: the rig's safety settings (the follower gripper's Current_Limit).
+        fix: write the stored registers that differ instead of refusing.
+        say: where ``fix`` reports what it writes.
         bus_options: passed to DynamixelBus (timeout_ms, retries).
+
+    Raises:
+        StoredConfigError: a motor's stored registers differ (without ``fix``).
     """
+    from alohakit.hardware.stored_config import prepare_arm  # it builds on this module
+
+    limit = (safety or SafetyConfig()).gripper_current_limit
     with contextlib.ExitStack() as stack:
         arms = []
         for spec in specs:
@@ -170,5 +194,6 @@ def open_arms(specs: list[ArmSpec], check: bool = True, **bus_options):
             arm = Arm(spec, bus)
             if check:
                 arm.check_motors()
+                arm = Arm(prepare_arm(bus, spec, limit, fix, say), bus)
             arms.append(arm)
         yield arms

@@ -333,12 +333,15 @@ def parse_rig(data: dict[str, Any], source: str = "<rig>") -> RigConfig:
 
 
 def load_rig(path: str | Path | None = None) -> RigConfig:
-    """Read and validate a rig file; ``None`` gives the shipped original ALOHA build.
+    """Read and validate a rig file; ``None`` gives the shipped original ALOHA build, the
+    name of a shipped rig (``aloha_original``, ``aloha2``) that rig.
 
     Raises:
         RigError: the file is missing, is not TOML, or has a bad field.
     """
     path = default_rig_path() if path is None else Path(path)
+    if not path.exists() and path.parent == Path() and path.suffix == "":
+        path = default_rig_path().with_name(f"{path}.toml")
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:

@@ -229,6 +229,34 @@ def write_joint(bus, ids: tuple[int, ...], values: Registers) -> None:
         bus.write(master, "Torque_Enable", 1)
 
 
+def prepare_arm(bus, spec: ArmSpec, gripper_current_limit: int | None = None, fix: bool = False,
+                say: Callable[[str], None] = print) -> ArmSpec:
+    """Check an arm's stored registers at open (``fix``: write what differs first) and
+    return its spec with the joint limits clamped to the motors' own.
+
+    Raises:
+        StoredConfigError: registers still differ, with the table and what to do.
+    """
+    expected = expected_registers(spec, gripper_current_limit)
+    stored = read_stored(bus, spec)
+    differences = compare(spec, expected, stored)
+    if differences and fix:
+        say(f"{spec.name}: writing {len(differences)} stored register(s); support the arm")
+        fix_stored(bus, spec, differences, gripper_current_limit, say)
+        stored = read_stored(bus, spec)
+        differences = compare(spec, expected, stored)
+    if differences:
+        first = differences[0]
+        hint = (f"{spec.name} on {spec.port}: {len(differences)} stored register(s) differ from the rig's table. "
+                f"Run again with --fix to write them (torque off one joint at a time; support the arm), "
+                f"or write one with `alohakit motors set --port {spec.port} --id {first.motor_id} "
+                f"{first.register} {first.expected}` (torque off first)")
+        if any(d.register in NOT_FIXED for d in differences):
+            hint += "; Baud_Rate is never written by --fix: set it with `alohakit motors set` at the motor's rate"
+        raise StoredConfigError(differences, hint)
+    return clamp_to_motor_limits(spec, stored)
+
+
 def clamp_to_motor_limits(spec: ArmSpec, stored: Registers) -> ArmSpec:
     """The arm spec with each joint's [lower, upper] narrowed to the angles of its master's
     Min/Max_Position, so no goal the clamps let through is one the motor ignores."""

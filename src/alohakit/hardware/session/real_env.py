@@ -145,7 +145,7 @@ def make_real_env(rig_path: str | Path | RigConfig, cameras=REAL_CAMERAS, height
     group = rig_cameras(rig.cameras, tuple(cameras), rig.safety.camera_stale_ms / 1e3, height, width)
     stack = contextlib.ExitStack()
     try:
-        arms = stack.enter_context(open_arms(specs))
+        arms = stack.enter_context(open_arms(specs, safety=rig.safety))
         group.start()
         stack.callback(group.stop)
     except BaseException:
