@@ -38,20 +38,17 @@ def test_opening_register_writes_exactly(guarded_rig):
             assert reboots == [9]  # only the gripper, before anything was written
             assert emu.transactions[[t.instruction for t in emu.transactions].index(0x08)].received_s \
                 < min(t.received_s for t in emu.transactions if t.instruction == 0x03)
+            # A configured kit: modes and current limit already right, so nothing but the
+            # cleared watchdog (one sync write) and torque on (off since power-on).
             expected = (
-                [(i, "Torque_Enable", 0) for i in MASTERS]
-                + [(i, "Operating_Mode", 3) for i in ARM] + [(9, "Operating_Mode", 5)]
-                + [(9, "Current_Limit", 200)]
-                + [(i, "Bus_Watchdog", 0) for i in MASTERS]
+                [(i, "Bus_Watchdog", 0) for i in MASTERS]
                 + [(i, "Torque_Enable", 1) for i in MASTERS]
             )
             assert _writes(emu) == expected
             assert emu.register(9, "Current_Limit") == 200
         for name in ("leader_left", "leader_right"):
             expected = (
-                [(i, "Torque_Enable", 0) for i in MASTERS]
-                + [(i, "Operating_Mode", 3) for i in MASTERS]
-                + [(i, "Torque_Enable", 1) for i in MASTERS]
+                [(i, "Torque_Enable", 1) for i in MASTERS]
                 + [(9, "Torque_Enable", 0)]  # grippers released first: the start gesture
                 + [(i, "Torque_Enable", 0) for i in ARM]  # then the arms
             )
@@ -73,6 +70,33 @@ def test_opening_register_writes_exactly(guarded_rig):
             for motor, _, value in goals:
                 k = MASTERS.index(motor)
                 assert lo[k] <= value <= hi[k]
+
+
+def test_opening_never_drops_a_follower(guarded_rig):
+    """Followers already holding keep their torque through the opening: a joint's torque
+    goes off only to write a mode that differs, one joint at a time."""
+    with guarded_rig(operator=False) as (rig, emus, leaders, followers):
+        for g in followers:
+            g.hold()
+            g.arm.torque(True)
+        before = [g.read().position.copy() for g in followers]
+        emus["follower_right"].writes.clear()
+        left = emus["follower_left"]
+        followers[0].arm.torque(False, ("gripper",))
+        followers[0].arm.bus.write(9, "Operating_Mode", 3)  # as a `motors set` would leave it
+        followers[0].arm.torque(True, ("gripper",))
+        left.writes.clear()
+        ceremony.setup(leaders, followers, 200)
+        assert [w for w in left.writes if w[1] in ("Torque_Enable", "Operating_Mode")] == [
+            (9, "Torque_Enable", 0), (9, "Operating_Mode", 5), (9, "Torque_Enable", 1)]
+        assert not [w for w in emus["follower_right"].writes if w[1] == "Torque_Enable"]
+        for g, b in zip(followers, before):
+            np.testing.assert_allclose(g.read().position[:6], b[:6], atol=0.01)  # nothing fell
+        # Between episodes only the grippers reboot (and get their torque back).
+        left.writes.clear()
+        ceremony.opening([], followers, 200, configure_motors=False)
+        assert not [w for w in left.writes if w[1] in ("Operating_Mode", "Current_Limit")]
+        assert [w for w in left.writes if w[1] == "Torque_Enable"] == [(9, "Torque_Enable", 1)]
 
 
 def test_key_start_and_timeout(guarded_rig):
@@ -103,6 +127,7 @@ def test_closing_register_writes(guarded_rig):
             assert _writes(emus[g.name]) == [(i, "Torque_Enable", 1) for i in MASTERS]
         for g in followers:
             emu = emus[g.name]
+            emu.drain()  # the watchdog's sync write gets no reply: let the emulator read it
             assert _writes(emu) == [(i, "Bus_Watchdog", 0) for i in MASTERS]
             goals = _writes(emu, "Goal_Position", skip_goals=False)
             grippers = [v for m, _, v in goals if m == 9]

@@ -145,8 +145,8 @@ class GuardedArm:
         """Arm (the rig's watchdog_ms) or clear Bus_Watchdog on every joint. Writing 0
         also clears a watchdog that fired, which otherwise blocks new goals."""
         armed = armed and self.safety.watchdog_units > 0
-        self.arm.write(tuple(j.name for j in self.arm.spec.joints), "Bus_Watchdog",
-                       self.safety.watchdog_units if armed else 0)
+        ids = self.arm.ids  # one sync write for the seven joints
+        self.arm.bus.sync_write(ids, "Bus_Watchdog", [self.safety.watchdog_units if armed else 0] * len(ids))
         self._armed = armed
         self._last_command_s = time.perf_counter()
 

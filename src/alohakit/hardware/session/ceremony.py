@@ -2,8 +2,9 @@
 aloha's aloha_scripts/record_episodes.py, github.com/tonyzhaozh/aloha).
 
 Opening: reboot the follower grippers (clears an overload shutdown), set the operating
-modes and the follower gripper current limit (EEPROM, so with torque off), torque on with
-the goal set to the present position (no jump), move all arms to the start pose along an
+modes and the follower gripper current limit where they differ (EEPROM, so with torque off:
+one joint at a time, the others holding, so no arm falls; a configured kit needs no write),
+torque on with the goal set to the present position (no jump), move all arms to the start pose along an
 interpolated path, the grippers to leader-mid / follower-closed, then release the leader
 grippers and wait for the operator to close both (or press a key); then release the
 leader arms. Closing an episode: leaders torque on where they are, follower grippers
@@ -20,6 +21,7 @@ import numpy as np
 from alohakit.hardware.loop import DeadlineLoop
 from alohakit.hardware.dynamixel.registers import OperatingMode
 from alohakit.hardware.safety import GuardedArm
+from alohakit.hardware.stored_config import compare, expected_registers, read_stored, write_joint
 from alohakit.robot import ARM_JOINTS, FPS, START_ARM_POSE
 
 log = logging.getLogger(__name__)
@@ -68,20 +70,43 @@ def reboot_grippers(followers: list[GuardedArm]) -> None:
         g.arm.bus.reboot(g.arm.spec.gripper.master_id)
 
 
+#: The stored registers the opening sets (the rest is checked when the arm is opened).
+SETUP_REGISTERS = ("Operating_Mode", "Current_Limit")
+
+
 def setup(leaders: list[GuardedArm], followers: list[GuardedArm], current_limit: int) -> None:
-    """Modes, gripper current limit, cleared watchdog, torque on without a jump."""
+    """Modes and gripper current limit where they differ, cleared watchdog, torque on
+    without a jump."""
     for g in [*leaders, *followers]:
-        g.arm.torque(False)
+        configure(g, current_limit)
     for g in followers:
-        g.arm.set_mode(OperatingMode.POSITION, ARM_JOINTS)
-        g.arm.set_mode(OperatingMode.CURRENT_BASED_POSITION, GRIPPER)
-        g.arm.write(GRIPPER, "Current_Limit", current_limit)
         g.set_watchdog(False)
-    for g in leaders:
-        g.arm.set_mode(OperatingMode.POSITION, (*ARM_JOINTS, "gripper"))
     for g in [*leaders, *followers]:
+        torque_on(g)
+
+
+def configure(g: GuardedArm, current_limit: int) -> None:
+    """Write SETUP_REGISTERS of the joints whose masters hold other values, one joint at a
+    time with only that joint's torque off (its shadows hear the master's writes)."""
+    spec = g.arm.spec
+    masters = set(spec.master_ids)
+    expected = {m: {r: v for r, v in values.items() if r in SETUP_REGISTERS}
+                for m, values in expected_registers(spec, current_limit).items() if m in masters}
+    differences = compare(spec, expected, read_stored(g.arm.bus, spec, SETUP_REGISTERS))
+    for joint in {d.joint: None for d in differences}:
+        ids = spec.joint(joint).ids
+        write_joint(g.arm.bus, ids[:1], {ids[0]: {d.register: d.expected for d in differences if d.joint == joint}})
+
+
+def torque_on(g: GuardedArm) -> None:
+    """Torque on where it is off, after making every goal the present position (a joint
+    already holding keeps holding where it is)."""
+    bus, ids = g.arm.bus, g.arm.ids
+    off = [i for i, on in zip(ids, bus.sync_read(ids, "Torque_Enable")) if not on]
+    if off:
         g.hold()
-        g.arm.torque(True)
+        for motor_id in off:
+            bus.write(motor_id, "Torque_Enable", 1)
 
 
 def wait_for_start(leaders: list[GuardedArm], start_requested: Callable[[], bool] | None = None,
@@ -115,7 +140,7 @@ def gripper_closed(leader: GuardedArm) -> bool:
 
 def opening(leaders: list[GuardedArm], followers: list[GuardedArm], current_limit: int,
             start_requested: Callable[[], bool] | None = None,
-            timeout_s: float | None = None) -> str:
+            timeout_s: float | None = None, configure_motors: bool = True) -> str:
     """The opening ceremony; returns how the operator started ("gesture" or "key"; "none"
     without leaders, where nobody is waited for).
 
@@ -125,9 +150,15 @@ def opening(leaders: list[GuardedArm], followers: list[GuardedArm], current_limi
         current_limit: follower gripper Current_Limit.
         start_requested: polled while waiting; True starts (a key press).
         timeout_s: give up waiting for the operator after this long.
+        configure_motors: check the modes and current limit (the session's first opening);
+            False only reboots the follower grippers and turns their torque on again.
     """
     reboot_grippers(followers)
-    setup(leaders, followers, current_limit)
+    if configure_motors:
+        setup(leaders, followers, current_limit)
+    else:
+        for g in followers:  # the reboot reset their RAM: torque off, watchdog cleared
+            torque_on(g)
     arms = [*leaders, *followers]
     move(arms, [_pose(START_ARM_POSE)] * len(arms), START_MOVE_S)
     grippers = [_pose(START_ARM_POSE, g.arm.spec.gripper_joint.unnormalize(0.5)) for g in leaders]

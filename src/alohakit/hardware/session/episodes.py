@@ -202,7 +202,9 @@ def run_session(settings: RecordSettings, leaders: list[GuardedArm], followers: 
             index = next_index(settings.out_dir)
             say(prompt(index, len(result.paths)))
             start = _StartKeys(keys)
-            ceremony.opening(leaders, followers, current_limit, start)
+            # Modes and limits are set once; between episodes only the grippers reboot.
+            ceremony.opening(leaders, followers, current_limit, start,
+                             configure_motors=not result.summaries)
             if start.last == "q":
                 break
             take = record_one(index)
