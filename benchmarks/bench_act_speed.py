@@ -1,11 +1,9 @@
 """ACT speed on this CPU: training step and batch-1 control step, ours vs LeRobot.
 
 Cases (each in its own subprocess, so peak memory is per case):
-  paper-1cam fp32 / bf16   the paper preset, one 480x640 camera (the targets are printed
-                           at the end)
+  paper-1cam fp32 / bf16   the paper preset, one 480x640 camera
   paper-4cam fp32 / bf16   the paper preset with 4 cameras (the real rig)
   paper1dec-1cam fp32/bf16 the paper preset with 1 decoder layer: LeRobot's default model
-                           (LEROBOT_REFERENCE holds its figures)
   cpu fp32 / bf16          the cpu preset (one 120x160 camera)
 
 A training step is forward + loss + backward + fused AdamW step at batch 8 on a prepared
@@ -19,7 +17,9 @@ seed (the noise floor: dropout and CVAE sampling), and bf16 autocast with the fi
 The bf16 curve passes when its distance to the fp32 curve is within the noise floor.
 
 With --lerobot-python PATH (a venv with lerobot==0.4.4), LeRobot's ACT runs on the same
-shapes in a subprocess of the same run and the ratios are printed.
+shapes in subprocesses of the same run, in fp32 and under bf16 autocast (what its
+`use_amp` gives on a CPU), and the ratios are taken against the faster of its two modes
+for each of the training and the control step: the peer in its best mode.
 
 The machine may be shared: each figure is the median of a few iterations, wall time and
 process CPU time are both printed; with other jobs running, CPU time at 1 thread is the
@@ -70,10 +70,6 @@ CASES = {
     "cpu-fp32": ("cpu", {}, "fp32"),
     "cpu-bf16": ("cpu", {}, "bf16"),
 }
-# LeRobot 0.4.4 measured once by this script's --lerobot-python mode on the project's 2-core
-# CPU (fp32, 2 threads, its default architecture, 1 decoder layer), for machines without a
-# LeRobot install: train step s, policy call ms. Rerun with --lerobot-python to measure.
-LEROBOT_REFERENCE = {"paper1dec-1cam": (6.1, 195.0)}
 # the LeRobot runs of this script: label -> (cameras, decoder layers)
 LEROBOT_SHAPES = {"paper-1cam": (1, 7), "paper-4cam": (4, 7), "paper1dec-1cam": (1, 1)}
 
@@ -245,6 +241,7 @@ LEROBOT_SCRIPT = textwrap.dedent('''
     import torch
     torch.set_num_threads(int(sys.argv[1]))
     cameras, dec_layers, iters = int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+    amp = torch.autocast("cpu", dtype=torch.bfloat16, enabled=sys.argv[5] == "bf16")
     from lerobot.configs.types import FeatureType, PolicyFeature
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.act.modeling_act import ACTPolicy
@@ -266,7 +263,8 @@ LEROBOT_SCRIPT = textwrap.dedent('''
              "action_is_pad": torch.zeros(b, 100, dtype=torch.bool)}
     batch.update({n: torch.rand(b, 3, 480, 640) for n in names})
     def step():
-        loss, _ = policy.forward(batch)
+        with amp:
+            loss, _ = policy.forward(batch)
         opt.zero_grad(); loss.backward(); opt.step()
     def timed(fn, n, warmup=1):
         for _ in range(warmup): fn()
@@ -279,7 +277,7 @@ LEROBOT_SCRIPT = textwrap.dedent('''
     policy.eval(); policy.reset()
     obs = {"observation.state": torch.randn(1, 14)}
     obs.update({n: torch.rand(1, 3, 480, 640) for n in names})
-    with torch.inference_mode():
+    with torch.inference_mode(), amp:
         control, control_cpu = timed(lambda: policy.select_action(obs), max(5, iters * 3), warmup=2)
     print(json.dumps({"train_s": train, "train_cpu_s": train_cpu, "control_ms": 1e3 * control,
                       "control_cpu_ms": 1e3 * control_cpu, "torch": torch.__version__,
@@ -287,9 +285,13 @@ LEROBOT_SCRIPT = textwrap.dedent('''
 ''')
 
 
-def run_lerobot(python: str, threads: int, cameras: int, dec_layers: int, iters: int) -> dict | None:
-    result = subprocess.run([python, "-c", LEROBOT_SCRIPT, str(threads), str(cameras), str(dec_layers), str(iters)],
-                            capture_output=True, text=True)
+LEROBOT_PRECISIONS = ("fp32", "bf16")
+
+
+def run_lerobot(python: str, threads: int, cameras: int, dec_layers: int, iters: int,
+                precision: str) -> dict | None:
+    result = subprocess.run([python, "-c", LEROBOT_SCRIPT, str(threads), str(cameras), str(dec_layers), str(iters),
+                             precision], capture_output=True, text=True)
     if result.returncode != 0:
         print(f"LeRobot run failed ({python}):\n{result.stderr[-2000:]}")
         return None
@@ -299,7 +301,7 @@ def run_lerobot(python: str, threads: int, cameras: int, dec_layers: int, iters:
 # ---------------------------------------------------------------- driver
 
 
-def main() -> int:
+def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cases", nargs="+", choices=sorted(CASES), default=list(CASES),
                         help="which cases to time (default: all)")
@@ -309,81 +311,99 @@ def main() -> int:
     parser.add_argument("--curve-steps", type=int, default=150, help="steps of each loss-curve run")
     parser.add_argument("--skip-curve", action="store_true", help="skip the fp32/bf16 loss-curve check")
     parser.add_argument("--curve-only", action="store_true", help="run only the loss-curve check")
-    parser.add_argument("--lerobot-python", help="python of a venv with lerobot==0.4.4: time LeRobot's ACT too")
+    parser.add_argument("--lerobot-python", help="python of a venv with lerobot==0.4.4: time LeRobot's ACT too, "
+                                                 "in fp32 and bf16 autocast")
     parser.add_argument("--malloc-defaults", action="store_true",
                         help="leave glibc's malloc settings alone (alohakit.memory not applied), for comparison")
     parser.add_argument("--one-case", help=argparse.SUPPRESS)  # internal: run one case, print JSON
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+    return parser.parse_args()
 
+
+def time_cases(args: argparse.Namespace) -> dict[str, dict]:
+    """Each case in its own subprocess; prints a row per case."""
+    print(f"{'case':22} {'train step s':>12} {'(cpu s)':>8} {'control ms':>11} {'(cpu ms)':>9} {'peak GB':>8} "
+          f"{'others %':>8} {'faults/step':>11}")
+    results = {}
+    for name in args.cases:
+        cmd = [sys.executable, __file__, "--one-case", name, "--threads", str(args.threads),
+               "--iters", str(args.iters), "--control-iters", str(args.control_iters)]
+        cmd += ["--malloc-defaults"] if args.malloc_defaults else []
+        out = subprocess.run(cmd, capture_output=True, text=True)
+        if out.returncode != 0:
+            print(f"{name:22} failed:\n{out.stderr[-2000:]}")
+            continue
+        r = results[name] = json.loads(out.stdout.strip().splitlines()[-1])
+        print(f"{name:22} {r['train_s']:12.2f} {r['train_cpu_s']:8.2f} {r['control_ms']:11.1f} "
+              f"{r['control_cpu_ms']:9.1f} {r['peak_rss_gb']:8.2f} {r['others_pct']:8.0f} "
+              f"{r['train_faults']:11.0f}", flush=True)
+    busy = [name for name, r in results.items() if r["others_pct"] > 5]
+    if busy:
+        print(f"warning: other processes used the CPUs while timing {busy}; rerun those on a quiet machine")
+    return results
+
+
+def time_lerobot(args: argparse.Namespace, results: dict[str, dict]) -> dict[str, dict[str, dict]]:
+    """LeRobot on the shapes of the timed cases, in each of its precisions: label -> precision -> figures."""
+    peers: dict[str, dict[str, dict]] = {}
+    for label, (cams, dec_layers) in LEROBOT_SHAPES.items():
+        if not any(name.rsplit("-", 1)[0] == label for name in results):
+            continue
+        for precision in LEROBOT_PRECISIONS:
+            p = run_lerobot(args.lerobot_python, args.threads, cams, dec_layers, args.iters, precision)
+            if p is None:
+                continue
+            peers.setdefault(label, {})[precision] = p
+            print(f"{'lerobot ' + label + '-' + precision:22} {p['train_s']:12.2f} {p['train_cpu_s']:8.2f} "
+                  f"{p['control_ms']:11.1f} {p['control_cpu_ms']:9.1f} {p['peak_rss_gb']:8.2f}"
+                  f"  (its torch {p['torch']})", flush=True)
+    return peers
+
+
+def print_ratios(results: dict[str, dict], peers: dict[str, dict[str, dict]]) -> None:
+    """Each case against the peer's faster mode, separately for training and control."""
+    print("\nratios against LeRobot's faster mode, measured in this run (> 1: we are faster)")
+    for name, r in results.items():
+        modes = peers.get(name.rsplit("-", 1)[0])
+        if not modes:
+            continue
+        train_mode = min(modes, key=lambda m: modes[m]["train_s"])
+        control_mode = min(modes, key=lambda m: modes[m]["control_ms"])
+        print(f"  {name:22} train {modes[train_mode]['train_s'] / r['train_s']:5.2f}x (LeRobot {train_mode})  "
+              f"control {modes[control_mode]['control_ms'] / r['control_ms']:5.2f}x (LeRobot {control_mode})"
+              f"   cpu time: train {modes[train_mode]['train_cpu_s'] / r['train_cpu_s']:5.2f}x  "
+              f"control {modes[control_mode]['control_cpu_ms'] / r['control_cpu_ms']:5.2f}x")
+
+
+def print_curve(steps: int) -> None:
+    print(f"\nloss-curve check: cpu-preset architecture, 96x128, k 20, {steps} steps, same init and batches")
+    c = curve_check(steps)
+    w = c["window"]
+    for name, losses in c["curves"].items():
+        s = smooth(losses, w)
+        marks = " ".join(f"{v:.3f}" for v in s[:: max(1, len(s) // 8)])
+        print(f"  {name:16} smoothed L1 ({w}-step window): {marks}")
+    print(f"  mean |fp32(seed 2) - fp32(seed 1)| = {c['noise_floor_mean']:.4f} (noise floor)")
+    print(f"  mean |bf16(seed 1) - fp32(seed 1)| = {c['bf16_diff_mean']:.4f}")
+    print(f"  L1 {c['first_l1']:.3f} -> {c['last_l1']:.3f};  bf16 leaves the curve unchanged: "
+          f"{'yes' if c['passes'] else 'NO'} (within 1.5x the noise floor)")
+
+
+def main() -> int:
+    args = parse_args()
+    torch.set_num_threads(args.threads)
     if args.one_case:
         print(json.dumps(run_case(args.one_case, args.iters, args.control_iters, args.malloc_defaults)))
         return 0
-
     print(f"torch {torch.__version__}, {args.threads} threads; the machine may be shared: medians, "
           f"wall and CPU time\n")
-    results = {}
     if not args.curve_only:
-        print(f"{'case':18} {'train step s':>12} {'(cpu s)':>8} {'control ms':>11} {'(cpu ms)':>9} {'peak GB':>8} {'others %':>8} {'faults/step':>11}")
-        for name in args.cases:
-            cmd = [sys.executable, __file__, "--one-case", name, "--threads", str(args.threads),
-                   "--iters", str(args.iters), "--control-iters", str(args.control_iters)]
-            cmd += ["--malloc-defaults"] if args.malloc_defaults else []
-            out = subprocess.run(cmd, capture_output=True, text=True)
-            if out.returncode != 0:
-                print(f"{name:18} failed:\n{out.stderr[-2000:]}")
-                continue
-            r = results[name] = json.loads(out.stdout.strip().splitlines()[-1])
-            print(f"{name:18} {r['train_s']:12.2f} {r['train_cpu_s']:8.2f} {r['control_ms']:11.1f} "
-                  f"{r['control_cpu_ms']:9.1f} {r['peak_rss_gb']:8.2f} {r['others_pct']:8.0f} "
-                  f"{r['train_faults']:11.0f}", flush=True)
-
-        busy = [name for name, r in results.items() if r["others_pct"] > 5]
-        if busy:
-            print(f"warning: other processes used the CPUs while timing {busy}; rerun those on a quiet machine")
-        peers = {}
+        results = time_cases(args)
         if args.lerobot_python:
-            for label, (cams, dec_layers) in LEROBOT_SHAPES.items():
-                if any(name.rsplit("-", 1)[0] == label for name in results):
-                    peers[label] = run_lerobot(args.lerobot_python, args.threads, cams, dec_layers, args.iters)
-                    if peers[label]:
-                        p = peers[label]
-                        print(f"lerobot {label:14} {p['train_s']:8.2f} {p['train_cpu_s']:8.2f} "
-                              f"{p['control_ms']:11.1f} {p['control_cpu_ms']:9.1f} {p['peak_rss_gb']:8.2f}"
-                              f"  (fp32, its torch {p['torch']})", flush=True)
-        print("\nratios (LeRobot / ours; > 1 means we are faster)")
-        for name, r in results.items():
-            label = name.rsplit("-", 1)[0]
-            peer = peers.get(label)
-            source = "LeRobot measured in this run"
-            if peer is None and label in LEROBOT_REFERENCE and args.threads == 2:
-                peer = dict(zip(("train_s", "control_ms"), LEROBOT_REFERENCE[label]))
-                source = "stored LeRobot figure, LEROBOT_REFERENCE (not this run)"
-            if peer:
-                line = (f"  {name:20} wall: train {peer['train_s'] / r['train_s']:5.2f}x  "
-                        f"control {peer['control_ms'] / r['control_ms']:5.2f}x")
-                if "train_cpu_s" in peer:
-                    line += (f"   cpu: train {peer['train_cpu_s'] / r['train_cpu_s']:5.2f}x  "
-                             f"control {peer['control_cpu_ms'] / r['control_cpu_ms']:5.2f}x")
-                print(f"{line}   ({source})")
-        if "paper-1cam-bf16" in results or "paper-1cam-fp32" in results:
-            print("\ntargets (paper preset, 1 camera): train step <= 2.0 s, control step <= 65 ms")
-
+            print_ratios(results, time_lerobot(args, results))
     if not args.skip_curve:
-        print(f"\nloss-curve check: cpu-preset architecture, 96x128, k 20, {args.curve_steps} steps, "
-              f"same init and batches")
-        c = curve_check(args.curve_steps)
-        w = c["window"]
-        for name, losses in c["curves"].items():
-            s = smooth(losses, w)
-            marks = " ".join(f"{v:.3f}" for v in s[:: max(1, len(s) // 8)])
-            print(f"  {name:16} smoothed L1 ({w}-step window): {marks}")
-        print(f"  mean |fp32(seed 2) - fp32(seed 1)| = {c['noise_floor_mean']:.4f} (noise floor)")
-        print(f"  mean |bf16(seed 1) - fp32(seed 1)| = {c['bf16_diff_mean']:.4f}")
-        print(f"  L1 {c['first_l1']:.3f} -> {c['last_l1']:.3f};  bf16 leaves the curve unchanged: "
-              f"{'yes' if c['passes'] else 'NO'} (within 1.5x the noise floor)")
+        print_curve(args.curve_steps)
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())
