@@ -4,6 +4,7 @@ definition of 'inside both ranges'."""
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -58,3 +59,27 @@ def test_step_zero_turns_the_step_clamp_off():
     out = clamp(far, np.zeros(7))
     assert out[1] == FOLLOWER.joint("shoulder").upper
     assert "shoulder 1 at the limit" in clamp.report()
+
+
+def test_gripper_squeezes_to_its_current_limit(guarded_rig):
+    """A follower gripper closed on an object: the goal keeps stepping towards the leader's
+    closed gripper (from the last goal, not the blocked position), so the motor's current
+    reaches the gripper's Current_Limit, as the original build relies on."""
+    from alohakit.hardware.arm import MA_PER_CURRENT_UNIT, radians_to_ticks
+    from alohakit.hardware.session import ceremony
+
+    with guarded_rig(operator=False) as (rig, emus, leaders, followers):
+        ceremony.setup(leaders, followers, rig.safety.gripper_current_limit)
+        g, emu = followers[0], emus["follower_left"]
+        spec = g.arm.spec
+        blocked = float(radians_to_ticks(0.3, spec.gripper.direction, spec.gripper.offset))  # the object
+        target = g.read().position.copy()
+        target[6] = spec.gripper_joint.close
+        peak = 0.0
+        for _ in range(40):
+            emu.set_position(9, blocked)  # the object holds the fingers where they are
+            g.read()
+            g.command(target)
+            peak = max(peak, abs(g.read().current[6]))
+        limit_ma = rig.safety.gripper_current_limit * MA_PER_CURRENT_UNIT
+        assert peak == pytest.approx(limit_ma, rel=0.02)

@@ -74,10 +74,20 @@ class GoalClamp:
         step_deg = [safety.max_step_deg] * 6 + [safety.gripper_max_step_deg]
         self.max_step = np.array([math.radians(d) if d > 0 else np.inf for d in step_deg])
         self.counts = ClampCounts()
+        self.last: np.ndarray | None = None  # (7,) the last goal sent; None: step from present
 
     def __call__(self, goal: np.ndarray, present: np.ndarray) -> np.ndarray:
-        """(7,) goal and present joint angles -> (7,) the goal to send."""
-        out = clamp_goal(goal, present, self.lower, self.upper, self.max_step)
+        """(7,) goal and present joint angles -> (7,) the goal to send.
+
+        A follower's gripper steps from its last goal, not from where it is: closed on an
+        object it stays short of the goal, and a step from the present position would cap
+        the squeeze at a 10 degree error, far below the Current_Limit that is the gripper's
+        real safety (current-based position mode, https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#operating-mode11)."""
+        reference = np.array(present, dtype=np.float64)
+        if self.last is not None and self.spec.role == "follower":
+            reference[6] = self.last[6]
+        out = clamp_goal(goal, reference, self.lower, self.upper, self.max_step)
+        self.last = out.copy()
         limited = (goal < self.lower) | (goal > self.upper)
         self.counts.limit += limited
         self.counts.step += (out != goal) & ~limited
@@ -153,6 +163,7 @@ class GuardedArm:
     def hold(self) -> None:
         """Make the present position the goal (raises if the arm cannot be reached)."""
         self.arm.write_goals(self.arm.read_positions())
+        self.clamp.last = None  # the next step starts from the present position
 
 
 class SafeStop(RuntimeError):
