@@ -4,15 +4,19 @@ Built on dynamixel-sdk's PortHandler and PacketHandler(2.0); sync writes use its
 GroupSyncWrite. Every transaction has a bounded timeout and a bounded number of retries,
 and a failure raises (``hardware/dynamixel/errors.py``): no method returns 0 or a stale value.
 
-Two deviations from the SDK's defaults, both for a bounded, cheap wait:
+Deviations from the SDK's defaults (``hardware/dynamixel/port.py``):
 
 * The SDK allows ``2 x 16 ms`` (the default USB latency timer) + 2 ms beyond a packet's wire
-  time and busy-polls a non-blocking port, which burns a CPU core. Here the margin is
-  ``timeout_ms`` and a read waits in ``select`` until bytes arrive or the deadline passes.
+  time and busy-polls a non-blocking port, which burns a CPU core. Here the port's latency
+  timer is lowered to 1 ms at open (or the bus refuses to open, naming the udev rule), the
+  margin is that timer + ``timeout_ms``, and a read waits in ``select``.
+* Pending input is discarded before every request, and a reply whose length does not
+  match its request is corrupt (retried), so a reply to an abandoned request never
+  becomes the answer to the next one.
 * GroupSyncRead drops each reply's error byte, so a motor's alert bit (overload...) would go
   unseen; the bus therefore sends the SDK's SYNC_READ and reads each reply itself.
 
-After a failed attempt the bus waits one more ``timeout_ms`` and discards what arrived, so
+After a failed attempt the bus waits one more latency + ``timeout_ms`` and discards what arrived, so
 a late reply to the failed attempt is never taken for the answer to the retry.
 """
 
@@ -26,9 +30,10 @@ from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
 import serial
-from dynamixel_sdk import GroupSyncWrite, PacketHandler, PortHandler, robotis_def
+from dynamixel_sdk import GroupSyncWrite, PortHandler, robotis_def
 
 from alohakit.hardware.dynamixel import errors
+from alohakit.hardware.dynamixel.port import CheckedPacketHandler, PortHandler2, ensure_low_latency
 from alohakit.hardware.dynamixel.protocol import ALERT_BIT, MAX_ID, StatusError
 from alohakit.hardware.dynamixel.registers import (
     BAUD_RATES,
@@ -48,39 +53,27 @@ _BOOT_TIMEOUT_S = 2.0  # how long a rebooted motor may take to answer again
 _SDK_BAUDS = {b for b in BAUD_RATES.values() if PortHandler("").getCFlagBaud(b) > 0}
 
 
-class _PortHandler(PortHandler):
-    """dynamixel-sdk's PortHandler with alohakit's timeout and a blocking (select) wait."""
-
-    def __init__(self, port_name: str, timeout_ms: float):
-        super().__init__(port_name)
-        self.timeout_ms = timeout_ms
-
-    def setPacketTimeout(self, packet_length):  # noqa: N802 (SDK override)
-        self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = self.tx_time_per_byte * packet_length + self.timeout_ms
-
-    def readPort(self, length):  # noqa: N802 (SDK override)
-        if self.ser.in_waiting == 0:
-            remaining_ms = self.packet_timeout - self.getTimeSinceStart()
-            if remaining_ms > 0:
-                select.select([self.ser.fileno()], [], [], remaining_ms / 1000)
-        return self.ser.read(length)
-
-
 class DynamixelBus:
     """A Dynamixel Protocol 2.0 bus on one serial port; a context manager.
 
     Args:
         port: serial device, e.g. ``/dev/ttyDXL_follower_left`` or an emulator's ``.port``.
         baudrate: bits per second; the motors' Baud_Rate must match (ALOHA: 1 Mbps).
-        timeout_ms: how long to wait for a reply beyond its wire time.
+        timeout_ms: how long to wait for a reply beyond its wire time and the adapter's
+            latency timer.
         retries: extra attempts after a failed transaction (so ``retries + 1`` in all).
+        sysfs_root: where the adapters' latency_timer files are (default
+            /sys/bus/usb-serial/devices, or $ALOHAKIT_USB_SERIAL_SYSFS).
+        allow_slow_usb: open even when the latency timer stays above 1 ms (a warning; the
+            timeouts allow for it) instead of refusing.
 
     Attributes:
         retries_used: how many retries the bus has needed so far (a noisy bus shows here).
+        latency_ms: the adapter's latency timer found at open (0: not a USB adapter).
     """
 
-    def __init__(self, port: str, baudrate: int = 1_000_000, timeout_ms: float = 10, retries: int = 2):
+    def __init__(self, port: str, baudrate: int = 1_000_000, timeout_ms: float = 10, retries: int = 2,
+                 sysfs_root=None, allow_slow_usb: bool = False):
         if baudrate not in _SDK_BAUDS:
             raise ValueError(f"baudrate {baudrate} is not a Dynamixel rate; choose from {sorted(_SDK_BAUDS)}")
         if not timeout_ms > 0:
@@ -92,16 +85,19 @@ class DynamixelBus:
         self.timeout_ms = timeout_ms
         self.retries = retries
         self.retries_used = 0
+        self.sysfs_root, self.allow_slow_usb = sysfs_root, allow_slow_usb
+        self.latency_ms = 0.0
         self._models: dict[int, int] = {}
         self._lock = threading.RLock()
         self._port: _PortHandler | None = None
-        self._packet = PacketHandler(2.0)
+        self._packet = CheckedPacketHandler()
 
     # --- lifecycle -----------------------------------------------------------------------
 
     def open(self) -> DynamixelBus:
-        """Open the port. Raises ConnectionError saying how to fix a missing port."""
-        handler = _PortHandler(self.port, self.timeout_ms)
+        """Open the port. Raises ConnectionError saying how to fix a missing port or a slow
+        USB latency timer (UsbLatencyError)."""
+        handler = PortHandler2(self.port, self.timeout_ms)
         handler.baudrate = self.baudrate
         try:
             handler.openPort()
@@ -111,6 +107,12 @@ class DynamixelBus:
                 "plugged in (ls /dev/serial/by-id/), that your user may open it (group "
                 "dialout), and that no other program holds it"
             ) from exc
+        try:
+            self.latency_ms = handler.latency_ms = ensure_low_latency(
+                self.port, self.sysfs_root, handler.ser, self.allow_slow_usb)
+        except BaseException:
+            handler.closePort()
+            raise
         self._port = handler
         return self
 
@@ -265,7 +267,7 @@ class DynamixelBus:
 
     # --- internals -----------------------------------------------------------------------
 
-    def _open(self) -> _PortHandler:
+    def _open(self) -> PortHandler2:
         if self._port is None:
             raise ConnectionError(f"motor bus on {self.port} is not open; call open() or use `with DynamixelBus(...)`")
         return self._port
@@ -282,7 +284,7 @@ class DynamixelBus:
             log.debug("%s motor %s %s: attempt %d failed (%s)", self.port, motor_id, register_name, n, result)
             if n <= self.retries:
                 self.retries_used += 1
-                time.sleep(self.timeout_ms / 1000)  # let a late reply arrive, then drop it
+                time.sleep(self._open().wait_ms / 1000)  # let a late reply arrive, then drop it
                 self._open().clearPort()
         raise errors.comm_error(result, self.retries + 1, port=self.port, motor_id=motor_id, register=register_name)
 
