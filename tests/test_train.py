@@ -39,6 +39,7 @@ def _state_policy(**kw):
 
 
 def _cfg(data, steps, **kw):
+    kw.setdefault("precision", "fp32")
     return TrainConfig(data_dir=str(data), steps=steps, device="cpu", log_every=2, val_samples=16, **kw)
 
 
@@ -125,7 +126,7 @@ def test_cli_resume_and_mismatch_errors(tmp_path, write_episodes, capsys):
     write_episodes(data, [9, 9, 9], cameras=("top", "angle"))
     run = tmp_path / "run"
     tiny = [f"--set={k}={v}" for k, v in TINY.items()] + ["--set=image_size=32,40", "--set=cameras=top,angle"]
-    base = ["train", "--data", str(data), "--out", str(run), "--device", "cpu", "--val-every", "2"]
+    base = ["train", "--data", str(data), "--out", str(run), "--device", "cpu", "--val-every", "2", "--preset", "cpu"]
     assert cli_main(base + ["--steps", "2"] + tiny) == 0
     refused(base + ["--steps", "3"] + tiny, "already holds a run")
     # The run's own config is used on resume; conflicting options are refused.
@@ -201,6 +202,9 @@ def test_parse_override_types_and_errors():
 @pytest.mark.parametrize("verb,args,message", [
     ("train", ["--out", "x", "--steps", "-5"], "--steps must be a positive integer, got -5"),
     ("train", ["--out", "x", "--steps", "5", "--set", "chunk_size=fifty"], "chunk_size is int"),
+    ("train", ["--out", "x", "--steps", "5", "--data", "d"], "--preset is required: paper"),
+    ("train", ["--out", "x", "--steps", "5", "--preset", "cpu", "--select", "success"],
+     "--select success needs --eval-every"),
     ("eval", ["--run", "x", "--episodes", "0"], "--episodes must be a positive integer, got 0"),
 ])
 def test_bad_options_exit_2_before_torch_is_imported(tmp_path, verb, args, message):
@@ -218,12 +222,13 @@ def test_ddp_two_processes_match_one_process(tmp_path, write_episodes):
     # Dropout 0 and no CVAE sampling: the only randomness left is the data order, which
     # both runs share; each rank takes half of every global batch of 8.
     common = ["--data", str(data), "--steps", "6", "--device", "cpu", "--val-every", "3", "--preset", "state",
+              "--precision", "fp32",
               "--lr", "3e-3"] + [f"--set={k}={v}" for k, v in TINY.items()] + ["--set=dropout=0",
                                                                            "--set=use_vae=false"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     # The same run in this process (the CLI's defaults: val_samples 64, log_every 10).
     train(_state_policy(dropout=0.0, use_vae=False), TrainConfig(data_dir=str(data), steps=6, device="cpu",
-                                                                 val_every=3), tmp_path / "one")
+                                                                 val_every=3, precision="fp32"), tmp_path / "one")
     subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
                     "-m", "alohakit", "train", "--out", str(tmp_path / "two"), *common],
                    check=True, env=env, capture_output=True, timeout=300)

@@ -44,7 +44,8 @@ def data(tmp_path, write_episodes):
 
 def _train(name, data, out, *extra):
     argv = ["train", "--policy", name, "--data", str(data), "--out", str(out), "--device", "cpu",
-            "--val-every", "2", *(f"--set={t}" for t in TINY[name]), *extra]
+            "--val-every", "2", *(f"--set={t}" for t in TINY[name]), *extra,
+            *([] if "--preset" in extra else ["--preset", "cpu"])]
     return cli_main(argv + ([] if name == "vinn" or "--steps" in extra else ["--steps", "3"]))
 
 

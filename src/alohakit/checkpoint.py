@@ -11,7 +11,8 @@ module spells them:
     RUN/last.safetensors   weights at the last saved step
     RUN/train_state.pt     optimizer, scheduler, step, RNG states, history: for --resume
     RUN/tb/                TensorBoard scalars
-    RUN/loss.png           loss curves
+    RUN/loss.png           loss curves (each logged term apart)
+    RUN/success.png        success on the validation rollouts during training (--eval-every)
     RUN/eval_<checkpoint>_<mode>.json   results of ``alohakit eval`` (videos in a folder beside)
     RUN/<stage>/           a stage trained before the policy (BYOL for VINN and BeT): a run
                            directory of its own (checkpoints, train state, tb, loss.png), done
@@ -33,8 +34,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import torch
-from safetensors import safe_open
-from safetensors.torch import load_model, save_model
 
 from alohakit.data.dataset import EpisodeInfo, check_episodes, compute_dataset_stats, open_readers, scan_episodes
 from alohakit.data.lerobot import is_lerobot_dir
@@ -43,6 +42,8 @@ from alohakit.data.stats import Stats, load_stats, save_stats
 from alohakit.devices import resolve_device
 from alohakit.policies.baselines.configs import CONFIGS, BaselineConfig
 from alohakit.policies.config import ACTConfig
+# re-exported: the run's files are read and written through this module
+from alohakit.weights import _atomic, load_train_state, load_weights, save_train_state, save_weights  # noqa: F401
 
 if TYPE_CHECKING:
     from alohakit.policies.base import Policy
@@ -52,6 +53,7 @@ STATS_FILE = "stats.json"
 TRAIN_STATE_FILE = "train_state.pt"
 TENSORBOARD_DIR = "tb"
 LOSS_PLOT_FILE = "loss.png"
+SUCCESS_PLOT_FILE = "success.png"
 #: The saved weights: RUN/<name>.safetensors (`checkpoint_path`).
 CHECKPOINTS = ("best", "last")
 #: Stages trained before a policy, each in RUN/<stage>/ (`stage_dir`).
@@ -86,10 +88,6 @@ class RunInfo:
     stats: Stats
     name: str = "act"
     stages: dict[str, BaselineConfig] = dataclasses.field(default_factory=dict)
-
-
-def _atomic(path: Path) -> Path:
-    return path.with_name(f".{path.name}.tmp")
 
 
 def save_run(run_dir: str | os.PathLike, run: RunInfo) -> None:
@@ -150,8 +148,18 @@ def check_stats_fit(cfg: ACTConfig | BaselineConfig, stats: Stats, where: str) -
             )
 
 
-#: Training settings a resumed run must keep, or its batches and losses would change.
-RESUME_FIXED = ("seed", "val_fraction", "val_samples", "grad_clip")
+#: Training settings a resumed run must keep, or its batches, losses or choice of "best"
+#: would change.
+RESUME_FIXED = ("seed", "split_seed", "val_fraction", "val_samples", "grad_clip", "precision", "action_offset",
+                "select", "eval_episodes")
+
+
+def _stored_train(train: dict[str, Any]) -> dict[str, Any]:
+    """A run's train settings with the values runs written before a setting existed used:
+    the split by the training seed, fp32, no offset, selection by loss."""
+    old = {"split_seed": train.get("seed"), "precision": "fp32", "action_offset": 0, "select": "loss",
+           "eval_episodes": 10}
+    return {**old, **train}
 
 
 @dataclass
@@ -227,7 +235,7 @@ def prepare_run(act: ACTConfig | BaselineConfig, train: dict[str, Any], run_dir:
 
 
 def _new_split(act: ACTConfig, train: dict[str, Any], infos: list[EpisodeInfo]) -> PreparedRun:
-    train_infos, val_infos = split_episodes(infos, train["val_fraction"], train["seed"])
+    train_infos, val_infos = split_episodes(infos, train["val_fraction"], train.get("split_seed", train["seed"]))
     stats = compute_dataset_stats([i.reader for i in train_infos], use_env_state=_env_state_dim(act) > 0)
     return PreparedRun(act, stats, train_infos, val_infos)
 
@@ -245,8 +253,9 @@ def _resumed(act: ACTConfig | BaselineConfig, train: dict[str, Any], run_dir: Pa
         raise ValueError(f"--resume of {run_dir}: the run trained --policy {run.name}, not {name}")
     conflicts = _config_conflicts(run.config, act)
     conflicts += [c for k, v in run.stages.items() if k in stages for c in _config_conflicts(v, stages[k], f"{k}.")]
-    conflicts += [f"{k}: run {run.train.get(k)!r}, now {train.get(k)!r}" for k in RESUME_FIXED
-                  if run.train.get(k) != train.get(k)]
+    stored = _stored_train(run.train)
+    conflicts += [f"{k}: run {stored.get(k)!r}, now {train.get(k)!r}" for k in RESUME_FIXED
+                  if k in train and stored.get(k) != train.get(k)]
     if conflicts:
         raise ValueError(
             f"--resume of {run_dir}: the command asks for settings the run was not trained with "
@@ -271,59 +280,6 @@ def checkpoint_path(run_dir: str | os.PathLike, checkpoint: str) -> Path:
 def train_state_path(run_dir: str | os.PathLike) -> Path:
     """RUN/train_state.pt, what ``--resume`` continues from."""
     return Path(run_dir) / TRAIN_STATE_FILE
-
-
-def save_weights(path: str | os.PathLike, model: torch.nn.Module) -> None:
-    """Model weights as safetensors, atomically."""
-    path = Path(path)
-    tmp = _atomic(path)
-    save_model(model, str(tmp))
-    os.replace(tmp, path)
-
-
-def load_weights(path: str | os.PathLike, model: torch.nn.Module, sized_by_file: tuple[str, ...] = ()) -> None:
-    """Load safetensors weights into `model`, which must have exactly their shapes (but for
-    the tensors `sized_by_file`, which the model resizes when loading: VINN's memory).
-
-    Raises:
-        ValueError: the file is missing or its tensors do not fit the model (a checkpoint
-            of another config: other cameras, image size, action size or widths).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"checkpoint {path} does not exist; has the run saved it yet?")
-    expected = {k: tuple(v.shape) for k, v in model.state_dict().items() if k not in sized_by_file}
-    with safe_open(str(path), framework="pt") as f:
-        stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
-    wrong = [f"{k}: file {stored[k]} vs model {expected[k]}" for k in stored if k in expected
-             and stored[k] != expected[k]]
-    unexpected = sorted(set(stored) - set(expected) - set(sized_by_file))
-    if wrong or unexpected:
-        raise ValueError(
-            f"{path} does not fit the model of its config.json (a checkpoint of another run?): "
-            f"shape mismatches {wrong[:5]}, unexpected tensors {unexpected[:5]}"
-        )
-    load_model(model, str(path), strict=True)
-
-
-def save_train_state(path: str | os.PathLike, state: dict[str, Any]) -> None:
-    """torch.save of tensors and plain containers, atomically."""
-    path = Path(path)
-    tmp = _atomic(path)
-    torch.save(state, tmp)
-    os.replace(tmp, path)
-
-
-def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
-    """The train state written by `save_train_state` (weights_only: no code is unpickled).
-
-    Raises:
-        ValueError: the file is missing.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path} does not exist: the run has no saved train state to resume from")
-    return torch.load(path, map_location="cpu", weights_only=True)
 
 
 def stage_dir(run_dir: str | os.PathLike, stage: str) -> Path:
@@ -372,22 +328,23 @@ def load_policy(
         ValueError: not a run directory, a checkpoint that does not fit its config, an
             inference option the policy does not take.
     """
-    from alohakit.policies.act_policy import ACTPolicy
-    from alohakit.policies.baselines.registry import baseline_policy, data_sized
+    from alohakit.policies.baselines.registry import data_sized
 
     run = load_run(run_dir)
     check_stats_fit(run.config, run.stats, str(run_dir))
     model = build_model(run.config, run.name)
     load_weights(checkpoint_path(run_dir, checkpoint), model, data_sized(run.name))
+    return policy_from_model(run, model, temporal_ensemble_m, query_every, device, precision)
+
+
+def policy_from_model(run: RunInfo, model: torch.nn.Module, temporal_ensemble_m: float | None = None,
+                      query_every: int | None = None, device: str = "cpu", precision: str = "fp32") -> Policy:
+    """The Policy of a run's model as it is now (e.g. during training: the policy copies it)."""
+    from alohakit.policies.act_policy import ACTPolicy
+    from alohakit.policies.baselines.registry import baseline_policy
+
     if run.name != "act":
         return baseline_policy(run.name, model, run.config, run.stats, temporal_ensemble_m, query_every,
                                device=str(resolve_device(device)), precision=precision)
-    return ACTPolicy(
-        model,
-        run.config,
-        run.stats,
-        temporal_ensemble_m=temporal_ensemble_m,
-        query_every=query_every,
-        device=str(resolve_device(device)),
-        precision=precision,
-    )
+    return ACTPolicy(model, run.config, run.stats, temporal_ensemble_m=temporal_ensemble_m,
+                     query_every=query_every, device=str(resolve_device(device)), precision=precision)

@@ -32,3 +32,36 @@ def resolve_device(device: str, local_rank: int = 0) -> torch.device:
     if device == "mps" and not torch.backends.mps.is_available():
         raise RuntimeError("--device mps asked for but MPS is not available; use --device cpu or auto")
     return torch.device("cuda", local_rank) if device == "cuda" else torch.device(device)
+
+
+#: The names ``--precision`` takes for training; "auto" resolves with `resolve_precision`.
+TRAIN_PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def has_fast_bf16(device: torch.device) -> bool:
+    """Whether `device` computes bf16 in hardware: a CUDA GPU with bf16 (Ampere or later), a
+    CPU with AMX tiles (torch reports it as its CPU capability or ``_is_amx_tile_supported``)."""
+    import torch
+
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
+        if amx is not None and amx():
+            return True
+        return "AMX" in str(torch.backends.cpu.get_cpu_capability()).upper()
+    return False
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """'auto' -> "bf16" where `device` has it in hardware (`has_fast_bf16`), else "fp32";
+    "fp32" and "bf16" pass through.
+
+    Raises:
+        ValueError: an unknown name.
+    """
+    if precision not in TRAIN_PRECISIONS:
+        raise ValueError(f"precision must be one of {TRAIN_PRECISIONS}, got {precision!r}")
+    if precision != "auto":
+        return precision
+    return "bf16" if has_fast_bf16(device) else "fp32"

@@ -84,6 +84,8 @@ def check_exportable(act: ACTConfig) -> None:
     """Raises ValueError naming the first field whose value LeRobot's ACT cannot express."""
     if act.pre_norm:
         raise ValueError("pre_norm=True: the export supports post-norm ACT (pre_norm=False) only")
+    if act.backbone_norm != "frozen":
+        raise ValueError(f"backbone_norm={act.backbone_norm}: LeRobot's ACT has frozen batch norm only")
     if not act.cameras and not act.env_state_dim:
         raise ValueError("cameras=(): LeRobot's ACT needs images or env_state")
 

@@ -43,7 +43,7 @@ from alohakit.checkpoint import (
     stage_dir,
     train_state_path,
 )
-from alohakit.devices import resolve_device
+from alohakit.devices import resolve_device, resolve_precision
 from alohakit.memory import keep_freed_memory
 from alohakit.plots import plot_losses
 from alohakit.policies.baselines.configs import BaselineConfig, BYOLConfig, load_baseline, save_baseline
@@ -113,8 +113,9 @@ def train_baseline(name: str, cfg: BaselineConfig, train: TrainConfig, run_dir: 
         raise ValueError(f"the {name} baseline trains in one process; run it without torchrun")
     run_dir = Path(run_dir)
     stages = {"byol": byol} if byol is not None else {}
-    prepared = prepare_run(cfg, dataclasses.asdict(train), run_dir, resume, write=True, name=name, stages=stages)
     device = resolve_device(train.device)
+    train = dataclasses.replace(train, precision=resolve_precision(train.precision, device))
+    prepared = prepare_run(cfg, dataclasses.asdict(train), run_dir, resume, write=True, name=name, stages=stages)
     if device.type == "cpu":
         keep_freed_memory()
     job = _Job(name, prepared.config, train, run_dir, prepared, device, resume, byol)
@@ -214,7 +215,7 @@ def _vinn(job: _Job) -> TrainResult:
         os.link(best, last)  # the same weights: no second copy of the memory
     except OSError:
         save_weights(last, model)
-    plot_losses(byol_history, job.run_dir / LOSS_PLOT_FILE)  # VINN's only trained part: BYOL
+    plot_losses(byol_history, job.run_dir / LOSS_PLOT_FILE, ("loss",))  # VINN's only trained part: BYOL
     best_val = min((v for _, v in history["val"]), default=math.inf)
     return TrainResult(run_dir=job.run_dir, step=0, history=history, best_val=best_val, model=model)
 

@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = TrainConfig(data_dir=str(data_dir), steps=args.steps, val_every=max(1, args.steps // 4), device="cpu")
     result = train(make_config("state"), cfg, run_dir, resume=train_state_path(run_dir).exists())
     timings["train"] = time.perf_counter() - t
-    print(f"      trained {result.step} steps, best validation loss {result.best_val:.4f}", flush=True)
+    print(f"      trained {result.step} steps; {result.summary()}", flush=True)
 
     print(f"[3/3] evaluating on {args.eval_episodes} rollouts ({args.workers} workers)", flush=True)
     t = time.perf_counter()

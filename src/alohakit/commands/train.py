@@ -6,11 +6,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-from alohakit.devices import DEVICES
+from alohakit.devices import DEVICES, TRAIN_PRECISIONS
 from alohakit.policies.baselines.configs import CONFIGS, PRESETS as BASELINE_PRESETS, make_baseline_config
 from alohakit.policies.baselines.registry import BASELINES, BYOL_STAGE
-from alohakit.policies.config import PRECISIONS, PRESETS, ACTConfig, make_config, parse_override
-from alohakit.train_config import DEFAULT_MEMORY_FRACTION, TrainConfig
+from alohakit.policies.config import PRESETS, ACTConfig, make_config, parse_override, preset_warning
+from alohakit.train_config import DEFAULT_MEMORY_FRACTION, SELECTIONS, TrainConfig
 
 
 POLICIES = ("act", *BASELINES)
@@ -28,8 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "counting the steps already done); required but for vinn, which takes none (its "
                         "BYOL stage runs byol.epochs)")
     parser.add_argument("--preset", choices=sorted(set(PRESETS) | {p for b in BASELINES for p in BASELINE_PRESETS[b]}),
-                        help="hyperparameter preset: ACT's cpu, paper, state; a baseline's cpu, paper "
-                        "(default cpu; with --resume the run's config)")
+                        help="hyperparameter preset, required (with --resume the run's config): ACT's "
+                        "paper (the paper's table; meant with ImageNet --backbone-weights), paper-original "
+                        "(the model the original code trains: one effective decoder layer), cpu (small, "
+                        "from scratch, for a CPU), state (no images, privileged env_state); a baseline's "
+                        "cpu, paper")
     parser.add_argument("--batch-size", type=int, help="global batch size (default: the preset's)")
     parser.add_argument("--lr", type=float, help="learning rate of the transformer (default: the preset's)")
     parser.add_argument("--backbone-weights", help="local torchvision resnet18 state dict to start the "
@@ -39,13 +42,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "--set image_size=240,320 (repeatable)")
     parser.add_argument("--device", default="auto", choices=DEVICES,
                         help="where to train (auto: cuda, then mps, then cpu)")
-    parser.add_argument("--precision", default="fp32", choices=PRECISIONS,
-                        help="bf16 autocast or plain fp32 (weights stay fp32)")
+    parser.add_argument("--precision", choices=TRAIN_PRECISIONS,
+                        help="auto (default): bf16 autocast where the hardware has it (CPU AMX, CUDA bf16), "
+                        "else fp32; weights stay fp32; the run stores the resolved one (--resume: the run's)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out exactly where its last checkpoint left off")
     parser.add_argument("--val-every", type=int, default=500,
                         help="steps between validations and saves of the last checkpoint (0: never)")
-    parser.add_argument("--seed", type=int, help="seed of the split, init, data order, dropout (default 0)")
+    parser.add_argument("--seed", type=int, help="training seed: init, data order, dropout, CVAE noise "
+                        "(default 0)")
+    parser.add_argument("--split-seed", type=int, help="seed of the train/validation split of the episodes "
+                        "alone (default 0), so several training seeds share one split")
+    parser.add_argument("--eval-every", type=int, default=0, metavar="N",
+                        help="every N steps, roll the policy out on the validation seeds (TensorBoard "
+                        "val/success, success.png; 0: never)")
+    parser.add_argument("--eval-episodes", type=int, metavar="K",
+                        help="validation rollouts per --eval-every measurement (default 10)")
+    parser.add_argument("--select", choices=SELECTIONS,
+                        help="the best checkpoint: lowest validation loss (default; the paper; computed "
+                        "with the CVAE's posterior z) or highest validation success (needs --eval-every)")
+    parser.add_argument("--action-offset", type=int, metavar="N",
+                        help="train obs[t] against action[t+N...] (default 0; 1 for data recorded the "
+                        "original ALOHA way, docs/ARCHITECTURE.md 'Episodes on disk')")
     parser.add_argument("--val-fraction", type=float,
                         help="share of episodes held out for validation (default 0.2; 0: none)")
     parser.add_argument("--grad-clip", type=float, help="clip the gradient norm to this (default: no clip)")
@@ -84,7 +102,7 @@ def _act_config(args: argparse.Namespace, stored) -> ACTConfig:
     overrides, _ = _overrides(args)
     if stored is not None and args.preset is None:
         return dataclasses.replace(stored.config, **overrides)  # checked against the run in train()
-    return make_config(args.preset or "cpu", **overrides)
+    return make_config(args.preset, **overrides)
 
 
 def _baseline_configs(args: argparse.Namespace, stored):
@@ -95,7 +113,7 @@ def _baseline_configs(args: argparse.Namespace, stored):
         byol = stored.stages.get("byol")
         return (dataclasses.replace(stored.config, **overrides),
                 dataclasses.replace(byol, **byol_overrides) if byol is not None else None)
-    preset = args.preset or "cpu"
+    preset = args.preset
     cfg = make_baseline_config(args.policy, preset, **overrides)
     if args.policy not in BYOL_STAGE:
         return cfg, None
@@ -116,16 +134,29 @@ def _check(args: argparse.Namespace) -> None:
         ("--grad-clip", args.grad_clip, args.grad_clip is None or args.grad_clip > 0, "> 0"),
         ("--memory-fraction", args.memory_fraction, 0 < args.memory_fraction <= 1, "in (0, 1]"),
         ("--workers", args.workers, args.workers is None or args.workers >= 0, "an integer >= 0"),
+        ("--eval-every", args.eval_every, args.eval_every >= 0, "an integer >= 0 (0: never)"),
+        ("--eval-episodes", args.eval_episodes, args.eval_episodes is None or args.eval_episodes >= 1,
+         "a positive integer"),
+        ("--action-offset", args.action_offset, args.action_offset is None or args.action_offset >= 0,
+         "an integer >= 0"),
     )
     for option, value, ok, what in checks:
         if not ok:
             raise ValueError(f"{option} must be {what}, got {value}")
+    if args.select == "success" and not args.eval_every:
+        raise ValueError("--select success needs --eval-every N (success on validation rollouts)")
+    if args.eval_every and args.policy != "act":
+        raise ValueError(f"--eval-every: success during training is measured for ACT only, not {args.policy}")
     if args.steps is None and args.policy != "vinn":
         raise ValueError("--steps is required (the total gradient steps; only vinn takes none)")
     if args.policy != "act" and args.preset is not None and args.preset not in BASELINE_PRESETS[args.policy]:
         raise ValueError(f"--preset {args.preset}: {args.policy} has the presets "
                          f"{', '.join(sorted(BASELINE_PRESETS[args.policy]))}")
     _overrides(args)
+    if args.preset is None and not args.resume:
+        raise ValueError("--preset is required: paper (the paper's table, meant with ImageNet --backbone-weights), "
+                         "paper-original (the original code's effective model), cpu (small, from scratch), "
+                         "state (no images); a baseline: cpu or paper")
     if args.policy != "act" and (args.preset is not None or not args.resume):
         _baseline_configs(args, None)  # the values, checked by the config
 
@@ -150,14 +181,19 @@ def _train_config(args: argparse.Namespace, stored) -> TrainConfig:
         data_dir=data,
         steps=args.steps or 1,  # vinn takes no gradient step
         seed=pick(args.seed, "seed", 0),
+        split_seed=pick(args.split_seed, "split_seed", defaults.get("seed", 0)),
         val_fraction=pick(args.val_fraction, "val_fraction", 0.2),
         val_every=args.val_every,
         val_samples=defaults.get("val_samples", TrainConfig.val_samples),
         grad_clip=pick(args.grad_clip, "grad_clip", None),
         device=args.device,
-        precision=args.precision,
+        precision=pick(args.precision, "precision", "auto" if stored is None else "fp32"),
         num_workers=args.workers,
         memory_fraction=args.memory_fraction,
+        eval_every=args.eval_every,
+        eval_episodes=pick(args.eval_episodes, "eval_episodes", 10),
+        select=pick(args.select, "select", "loss"),
+        action_offset=pick(args.action_offset, "action_offset", 0),
     )
 
 
@@ -178,7 +214,16 @@ def run(args: argparse.Namespace) -> int:
     if args.policy == "act":
         from alohakit.train import train
 
-        result = train(_act_config(args, stored), cfg, args.out, resume=args.resume)
+        act = _act_config(args, stored)
+        warning = preset_warning(args.preset, act) if args.preset else None
+        if warning:
+            logging.getLogger("alohakit.train").warning(warning)
+        probe = None
+        if cfg.eval_every:
+            from alohakit.evaluate_run import success_probe
+
+            probe = success_probe(args.out, cfg.eval_episodes)
+        result = train(act, cfg, args.out, resume=args.resume, probe=probe)
     else:
         from alohakit.train_baselines import train_baseline
 
@@ -187,5 +232,5 @@ def run(args: argparse.Namespace) -> int:
     if args.policy == "vinn":
         print(f"fitted vinn (BYOL stage, memory, k) into {args.out}: validation L1 {result.best_val:.4f}")
     else:
-        print(f"trained {result.step} steps into {args.out}: best validation loss {result.best_val:.4f}")
+        print(f"trained {result.step} steps into {args.out}: {result.summary()}")
     return 0

@@ -184,7 +184,7 @@ def build_act(cfg: ACTConfig) -> ACT:
     for part in (encoder, decoder, vae_encoder):
         if part is not None:
             _reset_transformer_parameters(part)
-    backbone = build_backbone(cfg.backbone_weights) if cfg.cameras else None
+    backbone = build_backbone(cfg.backbone_weights, cfg.backbone_norm) if cfg.cameras else None
     return ACT(
         backbone=backbone,
         encoder=encoder,

@@ -56,23 +56,38 @@ def _block(x: torch.Tensor, block: BasicBlock) -> torch.Tensor:
     return out.add_(identity).relu_()
 
 
+def _norm_layer(norm: str):
+    """The torchvision norm_layer of a backbone_norm (ACTConfig.backbone_norm)."""
+    if norm == "frozen":
+        return FrozenBatchNorm2d
+    if norm == "group":
+        return lambda channels: nn.GroupNorm(32, channels)  # every ResNet18 width is a multiple of 32
+    if norm == "batch":
+        return nn.BatchNorm2d
+    raise ValueError(f"backbone norm must be 'frozen', 'group' or 'batch', got {norm!r}")
+
+
 class Backbone(nn.Module):
-    """ResNet18 conv1..layer4 of torchvision with frozen batch norm.
+    """ResNet18 conv1..layer4 of torchvision with frozen batch norm (or, `norm`, GroupNorm or
+    trainable batch norm for a backbone trained from scratch).
 
     Args:
+        norm: "frozen" (the original), "group" or "batch" (ACTConfig.backbone_norm).
         fold_batch_norm: Run each conv+bn pair as one folded convolution (exactly the same
             function; False runs torchvision's modules as they are, kept for the equivalence
-            test and for debugging).
+            test and for debugging). Only frozen batch norm folds: a trainable norm runs as
+            torchvision's modules.
         channels_last: Run the convolutions in channels-last memory layout (faster with
             oneDNN on CPU; the same numbers up to rounding).
     """
 
-    def __init__(self, fold_batch_norm: bool = True, channels_last: bool = True) -> None:
+    def __init__(self, fold_batch_norm: bool = True, channels_last: bool = True, norm: str = "frozen") -> None:
         super().__init__()
-        body = resnet18(weights=None, norm_layer=FrozenBatchNorm2d)
+        body = resnet18(weights=None, norm_layer=_norm_layer(norm))
         del body.avgpool, body.fc  # features only: stop after layer4
         self.body = body
-        self.fold_batch_norm = fold_batch_norm
+        self.norm = norm
+        self.fold_batch_norm = fold_batch_norm and norm == "frozen"
         self.channels_last = channels_last
         mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float64).view(1, 3, 1, 1)
         std = torch.tensor(IMAGENET_STD, dtype=torch.float64).view(1, 3, 1, 1)
@@ -133,6 +148,9 @@ class Backbone(nn.Module):
         if not isinstance(state, dict):
             raise ValueError(f"{path} holds a {type(state).__name__}, not a resnet18 state dict")
         state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+        if self.norm == "group":  # GroupNorm keeps the affine weights, has no running statistics
+            state = {k: v for k, v in state.items() if not k.endswith(("running_mean", "running_var",
+                                                                       "num_batches_tracked"))}
         result = self.body.load_state_dict(state, strict=False)
         if result.missing_keys or result.unexpected_keys:
             raise ValueError(
@@ -142,9 +160,10 @@ class Backbone(nn.Module):
         log.info("loaded backbone weights from %s", path)
 
 
-def build_backbone(weights_path: str | None) -> Backbone:
-    """The ACT backbone; `weights_path` (ACTConfig.backbone_weights) loads a local file."""
-    backbone = Backbone()
+def build_backbone(weights_path: str | None, norm: str = "frozen") -> Backbone:
+    """The ACT backbone; `weights_path` (ACTConfig.backbone_weights) loads a local file;
+    `norm` is ACTConfig.backbone_norm."""
+    backbone = Backbone(norm=norm)
     if weights_path is not None:
         backbone.load_torchvision_weights(weights_path)
     return backbone

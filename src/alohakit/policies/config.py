@@ -17,6 +17,9 @@ from alohakit.robot import ACTION_DIM, STATE_DIM
 
 DECODER_OUTPUT_LAYERS = ("last", "first")
 
+#: Normalization layers of the ResNet18 backbone (ACTConfig.backbone_norm).
+BACKBONE_NORMS = ("frozen", "group", "batch")
+
 #: Arithmetic precisions of training (bf16 autocast) and inference (bf16 weights).
 PRECISIONS = ("fp32", "bf16")
 
@@ -58,6 +61,12 @@ class ACTConfig:
             (tonyzhaozh/act detr/models/detr_vae.py takes ``hs[0]`` of the decoder's
             stacked outputs; LeRobot's lerobot/policies/act/configuration_act.py documents
             it at ``n_decoder_layers``).
+        backbone_norm: The backbone's normalization layers. "frozen" (the original's
+            FrozenBatchNorm2d: fixed statistics, meant for ImageNet weights; from scratch
+            they stay at mean 0, std 1); "group" (GroupNorm, 32 groups, trainable affine,
+            no batch statistics); "batch" (trainable BatchNorm2d with running statistics,
+            which DDP then broadcasts). Which of these learns best from scratch is not
+            measured yet.
         backbone_weights: Optional path to a local torchvision resnet18 state dict
             (.pth/.pt or .safetensors). None trains the backbone from scratch (the
             original starts from torchvision's ImageNet weights, which cannot be
@@ -86,6 +95,7 @@ class ACTConfig:
     use_vae: bool = True
     kl_weight: float = 10.0
     decoder_output_layer: str = "last"
+    backbone_norm: str = "frozen"
     backbone_weights: str | None = None
     lr: float = 1e-5
     lr_backbone: float = 1e-5
@@ -133,6 +143,8 @@ class ACTConfig:
                 f"ACTConfig.decoder_output_layer must be one of {DECODER_OUTPUT_LAYERS}, "
                 f"got {self.decoder_output_layer!r}"
             )
+        if self.backbone_norm not in BACKBONE_NORMS:
+            raise ValueError(f"ACTConfig.backbone_norm must be one of {BACKBONE_NORMS}, got {self.backbone_norm!r}")
         for name in ("lr", "lr_backbone"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ACTConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -175,7 +187,15 @@ def config_from_dict(cls: type, data: dict[str, Any]):
 # Each preset lists only what differs from the dataclass defaults (the paper's table).
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's hyperparameter table; the paper's real rig has 4 cameras, the sim uses top.
+    # Meant with ImageNet backbone weights (--backbone-weights): without them the frozen
+    # batch norm never normalizes (preset_warning).
     "paper": {},
+    # The model the original code actually trains: it builds 7 decoder layers but reads the
+    # first one's output (decoder_output_layer, tonyzhaozh/act detr/models/detr_vae.py
+    # ``hs[0]``), so one layer is the same function (LeRobot's n_decoder_layers=1 default);
+    # --set dec_layers=7 --set decoder_output_layer=first keeps the original's state-dict
+    # layout. The paper's lr 1e-5 and frozen batch norm, meant with ImageNet weights.
+    "paper-original": {"dec_layers": 1},
     # Small enough to train on a 2-core CPU in minutes rather than days: quarter-size
     # images, half the width, fewer layers. benchmarks/bench_act_speed.py measures its step
     # time and benchmarks/bench_learning.py (preset cpu) the success it reaches.
@@ -211,11 +231,28 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+#: Presets meant to start from ImageNet backbone weights (preset_warning).
+IMAGENET_PRESETS = ("paper", "paper-original")
+
+
+def preset_warning(preset: str, cfg: ACTConfig) -> str | None:
+    """A warning for a preset used in a way it was not meant for, else None: the paper's
+    presets without backbone weights train a from-scratch ResNet at the fine-tuning rate
+    1e-5 behind frozen batch norm that normalizes nothing."""
+    if preset in IMAGENET_PRESETS and cfg.cameras and cfg.backbone_weights is None:
+        return (f"preset {preset} is meant to start from ImageNet weights (--backbone-weights FILE, "
+                f"torchvision's resnet18-f37072fd.pth); without them the ResNet trains from scratch at "
+                f"lr_backbone {cfg.lr_backbone:g} with backbone_norm={cfg.backbone_norm}: expect far "
+                f"lower success than the paper (for a from-scratch backbone consider --set "
+                f"backbone_norm=group or the cpu preset)")
+    return None
+
+
 def make_config(preset: str, **overrides: Any) -> ACTConfig:
     """Build the config of a preset, with field overrides (e.g. from the command line).
 
     Args:
-        preset: One of `PRESETS` ("paper", "cpu", "state").
+        preset: One of `PRESETS` ("paper", "paper-original", "cpu", "state").
         **overrides: ACTConfig fields to replace.
 
     Raises:

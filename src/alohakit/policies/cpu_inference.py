@@ -111,7 +111,8 @@ def inference_model(model: ACT, device: str, precision: str) -> ACT:
     dtype = torch.bfloat16 if precision == "bf16" else torch.float32
     if model.vae_encoder is not None:
         model.vae_encoder = None  # z = 0 at inference: the CVAE encoder is never run
-    if model.backbone is not None:
+    foldable = model.backbone is not None and model.backbone.norm != "group"  # GroupNorm has no fixed affine map
+    if foldable:
         model.backbone = fold_backbone(model.backbone)  # in fp32, before any cast
     model = model.to(dtype)
     for p in model.parameters():
@@ -121,7 +122,7 @@ def inference_model(model: ACT, device: str, precision: str) -> ACT:
         model.backbone.pixel_scale = model.backbone.pixel_scale.float()
         model.backbone.pixel_shift = model.backbone.pixel_shift.float()
         model.backbone.channels_last = False  # oneDNN tensors carry their own layout
-        if torch.device(device).type == "cpu" and torch.backends.mkldnn.is_available():
+        if foldable and torch.device(device).type == "cpu" and torch.backends.mkldnn.is_available():
             model.backbone = OneDNNBackbone(model.backbone, dtype)
     model = model.to(device)
     if precision == "bf16" and torch.device(device).type == "cpu" and torch.backends.mkldnn.is_available():

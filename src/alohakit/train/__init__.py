@@ -12,7 +12,7 @@ draws its own contiguous share of the same global batch and DDP averages the gra
 which equals one process training on the whole batch.
 
 `train` sets up a `_Run` (data, model, optimizer, loader: `_setup`), then drives the
-optimizer steps of `_optimizer_steps`, logging each (`_Progress`), validating and saving
+optimizer steps of `_optimizer_steps`, logging each (`progress.Progress`), validating and saving
 at the intervals of `TrainConfig`.
 """
 
@@ -22,12 +22,12 @@ import dataclasses
 import logging
 import math
 import os
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.distributed as torch_dist
 from torch.nn.parallel import DistributedDataParallel
@@ -35,7 +35,7 @@ from torch.utils.data import DataLoader
 
 from alohakit.checkpoint import (
     LOSS_PLOT_FILE,
-    TENSORBOARD_DIR,
+    SUCCESS_PLOT_FILE,
     PreparedRun,
     build_model,
     checkpoint_path,
@@ -50,13 +50,20 @@ from alohakit.checkpoint import (
 )
 from alohakit.data.dataset import ChunkDataset, available_memory_bytes, collate_batch, image_bytes
 from alohakit.data.sampler import StepBatchSampler
-from alohakit.devices import resolve_device
+from alohakit.devices import resolve_device, resolve_precision
 from alohakit.memory import keep_freed_memory
-from alohakit.plots import plot_losses
+from alohakit.plots import plot_losses, plot_success
 from alohakit.policies.act import act_loss, build_act
 from alohakit.policies.config import ACTConfig
 from alohakit.process_group import Dist, StopRequest, ignore_stop_signals, stop_now
+from alohakit.train.progress import Progress, ValidationLoss, rank_rng_states, restore_rank_rng, seed_rank
 from alohakit.train_config import TrainConfig
+
+_ValidationLoss = ValidationLoss  # the name alohakit.train_baselines uses
+
+#: probe(model, step) -> success rate on the validation rollouts
+#: (alohakit.evaluate_run.success_probe makes one).
+Probe = Callable[[torch.nn.Module, int], float]
 
 __all__ = ["TrainConfig", "TrainResult", "train", "load_policy", "load_run"]
 
@@ -71,8 +78,10 @@ class TrainResult:
         run_dir: The run directory.
         step: Steps done.
         history: "train": [step, loss, l1, kl] per step; "val": [step, loss, l1, kl] per
-            validation.
+            validation; "success": [step, rate] per measurement on validation rollouts.
         best_val: Lowest validation loss (inf without validation).
+        best_success: Highest validation success rate (-1 without rollouts).
+        log_names: The names of the history's columns after the step.
         model: The trained model (not DDP-wrapped), as saved in last.safetensors.
     """
 
@@ -81,6 +90,27 @@ class TrainResult:
     history: dict[str, list[list[float]]] = field(default_factory=dict)
     best_val: float = math.inf
     model: torch.nn.Module | None = None
+    best_success: float = -1.0
+    log_names: tuple[str, ...] = ("loss", "l1", "kl")
+
+    def summary(self, last: int = 50) -> str:
+        """The figures a run compares, side by side: train (mean of the last `last` steps) and
+        validation (lowest and last) of the same quantities, and the best success."""
+        names = self.log_names
+        parts = []
+        if self.history.get("train"):
+            rows = np.asarray(self.history["train"])[-last:, 1:]
+            mean = rows.mean(axis=0)
+            parts.append(f"train (mean of the last {len(rows)} steps): "
+                         + ", ".join(f"{n} {v:.4f}" for n, v in zip(names, mean)))
+        if self.history.get("val"):
+            best = min(self.history["val"], key=lambda row: row[1])
+            parts.append(f"validation at step {int(best[0])} (lowest {names[0]}): "
+                         + ", ".join(f"{n} {v:.4f}" for n, v in zip(names, best[1:])))
+        if self.history.get("success"):
+            step, rate = max(self.history["success"], key=lambda row: row[1])
+            parts.append(f"validation success: best {100 * rate:.0f}% at step {int(step)}")
+        return "; ".join(parts) or "no step logged"
 
 
 def _constant(step: int) -> float:
@@ -112,58 +142,15 @@ def _to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
-def _rng_state(device: torch.device) -> dict[str, Any]:
-    state = {"torch": torch.get_rng_state()}
-    if device.type == "cuda":
-        state["cuda"] = torch.cuda.get_rng_state(device)
-    return state
-
-
-def _set_rng_state(state: dict[str, Any], device: torch.device) -> None:
-    torch.set_rng_state(state["torch"])
-    if device.type == "cuda" and "cuda" in state:
-        torch.cuda.set_rng_state(state["cuda"], device)
-
-
-class _ValidationLoss:
-    """Mean loss over a fixed set of validation timesteps, each rank taking a share."""
-
-    def __init__(self, dataset: ChunkDataset, cfg: TrainConfig, batch_size: int, dist: Dist):
-        gen = torch.Generator().manual_seed(cfg.seed)
-        chosen = torch.randperm(len(dataset), generator=gen)[:cfg.val_samples].sort().values.tolist()
-        mine = chosen[dist.rank::dist.world_size]
-        share = max(1, batch_size // dist.world_size)
-        self.batches = [mine[i:i + share] for i in range(0, len(mine), share)]
-        self.dataset, self.seed, self.dist = dataset, cfg.seed, dist
-
-    @torch.no_grad()
-    def __call__(self, run: _Run) -> list[float]:
-        model, device = run.core, run.device
-        model.eval()
-        sums = torch.zeros(len(run.log_names) + 1, dtype=torch.float64, device=device)  # logs, count
-        # A forked, fixed RNG: the CVAE's z sample is the same at every validation, and the
-        # training RNG stream is untouched (resume stays exact).
-        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-            torch.manual_seed(self.seed)
-            for indices in self.batches:
-                batch = _to_device(self.dataset.__getitems__(indices), device)
-                with run.autocast():
-                    _, logs = run.compute_loss(model, batch)
-                n = len(indices)
-                sums += torch.stack([logs[k] * n for k in run.log_names] + [logs["loss"].new_tensor(n)]).double()
-        model.train()
-        if self.dist.world_size > 1:
-            torch_dist.all_reduce(sums)
-        *totals, count = sums.tolist()
-        return [v / count for v in totals]
-
-
-def train(act: ACTConfig, cfg: TrainConfig, run_dir: str | os.PathLike, resume: bool = False) -> TrainResult:
+def train(act: ACTConfig, cfg: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
+          probe: Probe | None = None) -> TrainResult:
     """Train ACT with the architecture `act` on `cfg.data_dir` into `run_dir` (see the
     module docstring).
 
     Under torchrun (RANK/WORLD_SIZE set) this joins the process group, nccl on CUDA and
-    gloo otherwise; only rank 0 writes files.
+    gloo otherwise; only rank 0 writes files. ``cfg.precision`` "auto" is resolved for the
+    device and stored so; `probe` measures success on the validation rollouts every
+    ``cfg.eval_every`` steps (required then; rank 0 rolls out).
 
     Raises:
         ValueError: bad data, conflicting settings on resume, a checkpoint that does not fit.
@@ -172,12 +159,17 @@ def train(act: ACTConfig, cfg: TrainConfig, run_dir: str | os.PathLike, resume: 
     run_dir = Path(run_dir)
     dist = Dist.from_env()
     device = resolve_device(cfg.device, dist.local_rank)
+    cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, device))
+    if cfg.eval_every and probe is None:
+        raise ValueError("eval_every > 0 needs a probe: pass probe=alohakit.evaluate_run.success_probe(...)")
     if dist.world_size > 1 and not torch_dist.is_initialized():
         if device.type == "cuda":
             torch.cuda.set_device(device)
         torch_dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
     try:
-        return _train(_setup(act, cfg, run_dir, resume, dist, device))
+        run = _setup(act, cfg, run_dir, resume, dist, device)
+        run.probe = probe
+        return _train(run)
     finally:
         if dist.world_size > 1 and torch_dist.is_initialized():
             torch_dist.destroy_process_group()
@@ -190,7 +182,8 @@ class _Run:
     ``core`` is the model itself (saved, validated, clipped); ``model`` is the one trained,
     ``core`` or its DDP wrapper. ``act`` is the policy config; a baseline's run
     (alohakit.train_baselines) sets ``loss`` (out, batch) -> (loss, logs), the ``log_names``
-    of its logs and ``after_step`` (called after each optimizer step).
+    of its logs and ``after_step`` (called after each optimizer step). ``probe`` measures
+    success on the validation rollouts (`Probe`).
     """
 
     run_dir: Path
@@ -203,13 +196,15 @@ class _Run:
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LambdaLR
     loader: DataLoader
-    validation: _ValidationLoss | None
+    validation: ValidationLoss | None
     start: int = 0
     history: dict[str, list[list[float]]] = field(default_factory=lambda: {"train": [], "val": []})
     best_val: float = math.inf
     loss: Callable[[dict, dict], tuple[torch.Tensor, dict[str, torch.Tensor]]] | None = None
     log_names: tuple[str, ...] = ("loss", "l1", "kl")
     after_step: Callable[[], None] | None = None
+    probe: Probe | None = None
+    best_success: float = -1.0
 
     def compute_loss(self, model: torch.nn.Module, batch: dict[str, torch.Tensor]):
         """(loss, logs) of `model` on `batch`: ACT's act_loss unless `loss` is set."""
@@ -221,12 +216,15 @@ class _Run:
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
 
     def save_last(self, step: int) -> None:
-        """The last checkpoint and the train state of `step` (rank 0 only)."""
+        """The last checkpoint and the train state of `step` (every rank calls it: each one's
+        RNG state is kept; rank 0 writes)."""
+        ranks = rank_rng_states(self.dist, self.device)
         if self.dist.main:
             save_weights(checkpoint_path(self.run_dir, "last"), self.core)
             save_train_state(train_state_path(self.run_dir), {
                 "step": step, "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
-                "rng": _rng_state(self.device), "history": self.history, "best_val": self.best_val})
+                "rng": ranks[0], "rng_ranks": ranks, "history": self.history, "best_val": self.best_val,
+                "best_success": self.best_success})
 
     def save_best(self) -> None:
         if self.dist.main:
@@ -244,12 +242,13 @@ def _setup(act: ACTConfig, cfg: TrainConfig, run_dir: Path, resume: bool, dist: 
     torch.manual_seed(cfg.seed)
     # On resume the init is overwritten, and the backbone file may be gone: do not read it.
     core = (build_model(act) if resume else build_act(act)).to(device)
+    seed_rank(cfg.seed, dist)  # the init above is every rank's; dropout and CVAE noise are not
     # Fused AdamW: one kernel for all parameters instead of a few small ops per tensor
     # (PyTorch docs, torch.optim.AdamW, ``fused``).
     optimizer = torch.optim.AdamW(core.param_groups(act.lr, act.lr_backbone, act.weight_decay),
                                   fused=device.type in ("cuda", "cpu"))
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, _constant)
-    validation = _ValidationLoss(val_ds, cfg, act.batch_size, dist) if val_ds is not None and cfg.val_every else None
+    validation = ValidationLoss(val_ds, cfg, act.batch_size, dist) if val_ds is not None and cfg.val_every else None
     run = _Run(run_dir, cfg, act, dist, device, core, core, optimizer, scheduler, None, validation)
     if resume:
         _restore(run)
@@ -265,7 +264,11 @@ def _restore(run: _Run) -> None:
     run.optimizer.load_state_dict(state["optimizer"])
     run.scheduler.load_state_dict(state["scheduler"])
     run.start, run.history, run.best_val = state["step"], state["history"], state["best_val"]
-    _set_rng_state(state["rng"], run.device)
+    run.best_success = state.get("best_success", -1.0)
+    if not restore_rank_rng(state, run.dist, run.device):
+        logger.warning("%s: the train state holds no RNG state for rank %d of %d; its dropout and noise "
+                       "restart from rank 0's, so the resumed run is not exact", run.run_dir, run.dist.rank,
+                       run.dist.world_size)
     logger.info("resuming %s at step %d", run.run_dir, run.start)
 
 
@@ -275,9 +278,11 @@ def _distributed(core: torch.nn.Module, act: ACTConfig, dist: Dist, device: torc
         return core
     # The original's decoder bug leaves layers without gradient; DDP must be told.
     unused = act.decoder_output_layer == "first" and act.dec_layers > 1
-    # The buffers (frozen batch-norm statistics) never change: no need to broadcast them.
+    # Frozen batch-norm statistics never change: no need to broadcast them; trainable batch
+    # norm's running statistics are rank 0's, as DDP's default.
+    broadcast = getattr(act, "backbone_norm", "frozen") == "batch"
     return DistributedDataParallel(core, device_ids=[device.index] if device.type == "cuda" else None,
-                                   find_unused_parameters=unused, broadcast_buffers=False,
+                                   find_unused_parameters=unused, broadcast_buffers=broadcast,
                                    gradient_as_bucket_view=True)
 
 
@@ -314,72 +319,22 @@ def _optimizer_steps(run: _Run) -> Iterator[tuple[int, dict[str, torch.Tensor]]]
         yield step, logs
 
 
-class _Progress:
-    """The losses into the history, the progress bar and TensorBoard (rank 0 writes)."""
-
-    def __init__(self, run: _Run) -> None:
-        from torch.utils.tensorboard import SummaryWriter
-        from tqdm import tqdm
-
-        self._run = run
-        main = run.dist.main
-        self._writer = SummaryWriter(run.run_dir / TENSORBOARD_DIR, purge_step=run.start) if main else None
-        self._bar = tqdm(total=run.cfg.steps, initial=run.start, unit="step", disable=not main, dynamic_ncols=True)
-        self._pending: list[torch.Tensor] = []
-        self._tick = time.perf_counter()
-
-    def train(self, step: int, logs: dict[str, torch.Tensor], flush: bool) -> None:
-        """Keep a step's losses; with `flush`, fetch all kept ones (one device sync) and log them."""
-        self._pending.append(torch.stack([logs[k] for k in self._run.log_names]))
-        if not flush:
-            return
-        values = self._run.dist.all_mean(torch.stack(self._pending).float()).tolist()
-        for i, logged in enumerate(values):
-            self._run.history["train"].append([step - len(values) + 1 + i, *logged])
-        self._pending.clear()
-        rate = len(values) / (time.perf_counter() - self._tick)
-        self._tick = time.perf_counter()
-        self._bar.set_postfix(loss=f"{values[-1][0]:.4f}", refresh=False)
-        self._bar.update(len(values))
-        self._scalars("train", step, values[-1])
-        if self._writer is not None:
-            self._writer.add_scalar("train/steps_per_s", rate, step)
-            self._writer.add_scalar("train/lr", self._run.scheduler.get_last_lr()[0], step)
-
-    def _scalars(self, group: str, step: int, values: list[float]) -> None:
-        if self._writer is not None:
-            for name, v in zip(self._run.log_names, values):
-                self._writer.add_scalar(f"{group}/{name}", v, step)
-
-    def validate(self, step: int) -> None:
-        """Validation loss at `step`; a new lowest one saves the best checkpoint."""
-        run = self._run
-        if run.validation is None:
-            return
-        val = run.validation(run)
-        run.history["val"].append([step, *val])
-        self._scalars("val", step, val)
-        if val[0] < run.best_val:
-            run.best_val = val[0]
-            run.save_best()
-
-    def close(self) -> None:
-        self._bar.close()
-        if self._writer is not None:
-            self._writer.close()
-
-
 def _train(run: _Run) -> TrainResult:
     cfg, dist = run.cfg, run.dist
-    progress = _Progress(run)
+    progress = Progress(run)
     step, saved = run.start, -1
     with StopRequest() as stop:
         for step, logs in _optimizer_steps(run):
             last = step == cfg.steps
             progress.train(step, logs, flush=step % cfg.log_every == 0 or last
                            or (dist.world_size == 1 and stop.requested))
-            if cfg.val_every and (step % cfg.val_every == 0 or last):
+            validate = cfg.val_every and (step % cfg.val_every == 0 or last)
+            if validate:
                 progress.validate(step)
+            if cfg.eval_every and (step % cfg.eval_every == 0 or last):
+                progress.success(step)
+                validate = True
+            if validate:
                 run.save_last(step)
                 saved = step
             if stop_now(stop, dist, run.device, step, cfg.log_every):
@@ -390,7 +345,10 @@ def _train(run: _Run) -> TrainResult:
     if saved != step:
         run.save_last(step)
     if dist.main:
-        if run.validation is None:  # without validation the best checkpoint is the last one
+        if run.validation is None and cfg.select == "loss":  # without validation the best is the last
             run.save_best()
-        plot_losses(run.history, run.run_dir / LOSS_PLOT_FILE)
-    return TrainResult(run_dir=run.run_dir, step=step, history=run.history, best_val=run.best_val, model=run.core)
+        plot_losses(run.history, run.run_dir / LOSS_PLOT_FILE, run.log_names)
+        if run.history.get("success"):
+            plot_success(run.history["success"], run.run_dir / SUCCESS_PLOT_FILE)
+    return TrainResult(run_dir=run.run_dir, step=step, history=run.history, best_val=run.best_val, model=run.core,
+                       best_success=run.best_success, log_names=run.log_names)
