@@ -255,3 +255,20 @@ def test_act_rollouts_equal_across_worker_counts(tiny_run, tmp_path):
     parallel = run_eval(tiny_run, workers=2, out=tmp_path / "p.json", **kwargs)
     key = lambda res: [(r["seed"], r["max_reward"], r["return"]) for r in res["rollouts"]]  # noqa: E731
     assert key(parallel) == key(serial)
+
+
+def test_eval_overlap_runs_the_model_in_the_background_at_the_robot_rate(tiny_run, tmp_path, capsys):
+    from alohakit.cli import main
+
+    out = tmp_path / "results.json"
+    argv = ["eval", "--run", str(tiny_run), "--episodes", "1", "--workers", "1", "--episode-len", "40",
+            "--overlap", "--temporal-ensemble", "0.01", "--videos", "0", "--out", str(out)]
+    assert main(argv) == 0
+    results = json.loads(out.read_text())
+    assert results["settings"]["mode"] == "overlap_te0.01" and results["settings"]["overlap"]
+    (stats,) = [r["policy_stats"] for r in results["rollouts"]]
+    assert stats["steps"] == 40 and stats["chunks"] >= 10 and stats["missed"] == 0
+    assert 40 < stats["rate_hz"] < 51  # the sim stepped on the robot's 50 Hz clock
+    assert "overlapped inference: loop" in capsys.readouterr().out
+    assert main(["eval", "--run", str(tiny_run), "--overlap", "--query-every", "2"]) != 0
+    assert "drop --query-every" in capsys.readouterr().err

@@ -87,6 +87,35 @@ def build_env(spec: EnvSpec):
     return make_env(spec, control="joint")
 
 
+class RealTimeEnv:
+    """A sim env stepped on the robot's clock: ``step`` returns at the next robot.FPS slot
+    of the deadline timer (hardware/loop.py), as the real env does, so a policy whose
+    timing is counted in steps (`alohakit.policies.overlapped`) sees the robot's steps."""
+
+    def __init__(self, env):
+        self.env = env
+        self._ticks = None
+
+    def __getattr__(self, name: str):
+        return getattr(self.env, name)
+
+    def reset(self, **kwargs):
+        from alohakit.hardware.loop import DeadlineLoop
+
+        out = self.env.reset(**kwargs)
+        self._ticks = iter(DeadlineLoop())
+        next(self._ticks)
+        return out
+
+    def step(self, action):
+        out = self.env.step(action)
+        next(self._ticks)
+        return out
+
+    def close(self) -> None:
+        self.env.close()
+
+
 FrameSink = Callable[[dict[str, np.ndarray]], None]
 
 
@@ -128,6 +157,7 @@ def rollout(env, policy, seed: int, episode_len: int, on_frame: FrameSink | None
             on_frame(obs["images"])
         if terminated or truncated:
             break
+    stats = getattr(policy, "rollout_stats", None)
     return Rollout(
         seed=seed,
         max_reward=max_reward,
@@ -135,6 +165,7 @@ def rollout(env, policy, seed: int, episode_len: int, on_frame: FrameSink | None
         episode_return=total,
         steps=steps,
         latencies_s=latencies[:steps],
+        policy_stats=stats() if callable(stats) else None,
     )
 
 
@@ -208,7 +239,10 @@ class _RolloutWorker:
 
     def _env(self, spec: EnvSpec):
         if spec not in self._envs:
-            self._envs[spec] = build_env(spec)
+            env = build_env(spec)
+            if getattr(self._policy, "needs_real_time", False) and not isinstance(spec, RigSpec):
+                env = RealTimeEnv(env)  # the robot paces itself
+            self._envs[spec] = env
         return self._envs[spec]
 
     def run(self, seed: int, video_path: str | None) -> Rollout:
@@ -224,6 +258,8 @@ class _RolloutWorker:
         for env in self._envs.values():
             env.close()
         self._envs.clear()
+        if callable(getattr(self._policy, "close", None)):
+            self._policy.close()
 
 
 # One worker per pool process, set by the pool's initializer (the standard way to keep

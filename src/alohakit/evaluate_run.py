@@ -20,11 +20,42 @@ from alohakit.sim.spec import SimSpec
 DEFAULT_VIDEO_SIZE = (240, 320)
 
 
-def mode_name(temporal_ensemble: float | None, query_every: int | None) -> str:
+def mode_name(temporal_ensemble: float | None, query_every: int | None, overlap: bool = False) -> str:
     """A short label of the inference mode, for file names and tables."""
+    if overlap:
+        return "overlap" if temporal_ensemble is None else f"overlap_te{temporal_ensemble:g}"
     if temporal_ensemble is not None:
         return f"te{temporal_ensemble:g}"
     return "chunked" if query_every is None else f"every{query_every}"
+
+
+def overlapped_policy(run_dir: str, checkpoint: str, temporal_ensemble_m: float | None, delay_steps: int | None,
+                      device: str, precision: str):
+    """A run's policy behind `alohakit.policies.overlapped.OverlappedPolicy` (the picklable
+    policy factory of ``alohakit eval --overlap``)."""
+    from alohakit.checkpoint import load_policy
+    from alohakit.policies.overlapped import OverlappedPolicy
+
+    inner = load_policy(run_dir, checkpoint=checkpoint, device=device, precision=precision)
+    return OverlappedPolicy(inner, temporal_ensemble_m=temporal_ensemble_m, delay_steps=delay_steps)
+
+
+def _policy_factory(run, run_dir, checkpoint, temporal_ensemble, query_every, device, precision, overlap, delay):
+    """The picklable factory of the rollouts' policy: `load_policy`'s, or with ``overlap``
+    the run's policy behind `OverlappedPolicy` (model in the background, planned delay
+    ``delay`` steps; the sim then steps at robot.FPS)."""
+    from alohakit.checkpoint import load_policy
+
+    if overlap and getattr(run.config, "chunk_size", None) is None:
+        raise ValueError(f"--overlap needs a policy that predicts action chunks; {run.name} predicts one per step")
+    if not overlap:
+        return functools.partial(load_policy, str(run_dir), checkpoint=checkpoint,
+                                 temporal_ensemble_m=temporal_ensemble, query_every=query_every,
+                                 device=device, precision=precision)
+    if query_every is not None:
+        raise ValueError("--overlap queries the model whenever it is free; drop --query-every")
+    return functools.partial(overlapped_policy, str(run_dir), checkpoint, temporal_ensemble, delay, device,
+                             precision)
 
 
 def training_data(run) -> tuple[str | None, tuple[int, int] | None, list[int]]:
@@ -90,6 +121,7 @@ def run_eval(
     rig: str | None = None,
     progress: Callable[[Rollout], None] | None = None,
     judge: Callable[[Rollout], bool] | None = None,
+    overlap: bool = False, overlap_delay: int | None = None,
 ) -> dict[str, Any]:
     """Evaluate a run and write the results JSON (default RUN/eval_<checkpoint>_<mode>.json,
     videos in a folder of the same name).
@@ -104,7 +136,7 @@ def run_eval(
         ValueError: not a run, a task other than the run's, seeds of its training data.
     """
     from alohakit import metrics
-    from alohakit.checkpoint import eval_results_name, load_policy, load_run
+    from alohakit.checkpoint import eval_results_name, load_run
 
     run = load_run(run_dir)
     check_inference_mode(run.name, temporal_ensemble, query_every)  # before any worker starts
@@ -113,11 +145,10 @@ def run_eval(
     seeds = rollout_seeds(seed, episodes, training_seeds)
     spec = _env_spec(run.config, task, data_size or run.config.image_size, video_size, episode_len, rig)
     cams, (height, width) = spec.cameras, (spec.height, spec.width)
-    factory = functools.partial(load_policy, str(run_dir), checkpoint=checkpoint,
-                                temporal_ensemble_m=temporal_ensemble, query_every=query_every,
-                                device=device, precision=precision)
+    factory = _policy_factory(run, run_dir, checkpoint, temporal_ensemble, query_every, device, precision,
+                              overlap, overlap_delay)
     chunk_size = getattr(run.config, "chunk_size", None)  # None: one action per step (BeT, RT-1): mode "step"
-    mode = "step" if chunk_size is None else mode_name(temporal_ensemble, query_every)
+    mode = "step" if chunk_size is None else mode_name(temporal_ensemble, query_every, overlap)
     out = Path(out) if out is not None else Path(run_dir) / eval_results_name(checkpoint, mode)
     rollouts = evaluate(factory, spec, seeds, workers=workers, video_dir=out.with_suffix("") if videos else None,
                         videos=videos, progress=progress, judge=judge)
@@ -125,7 +156,7 @@ def run_eval(
         "run": str(run_dir), "checkpoint": checkpoint, "mode": mode, "temporal_ensemble_m": temporal_ensemble,
         "query_every": query_every, "chunk_size": chunk_size, "seeds": [seeds[0], seeds[-1]],
         "episode_len": episode_len, "cameras": list(cams), "image_size": [height, width], "workers": workers,
-        "device": device, "precision": precision, "rig": rig,
+        "device": device, "precision": precision, "rig": rig, "overlap": overlap, "overlap_delay": overlap_delay,
     }
     results = metrics.results_dict(task, rollouts, settings)
     metrics.write_results(out, results)
@@ -145,9 +176,23 @@ def format_summary(results: dict[str, Any]) -> str:
         f"stages: {stages}; mean return {results['mean_return']:.1f}",
         f"policy latency per step: mean {lat['mean']:.2f} ms, p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms",
     ]
+    lines += _overlap_lines(results)
     lines += [f"video: {v}" for v in results["videos"]]
     lines.append(f"results: {results['results_path']}")
     return "\n".join(lines)
+
+
+def _overlap_lines(results: dict[str, Any]) -> list[str]:
+    """The overlapped policy's loop figures over all rollouts (none for other policies)."""
+    stats = [r["policy_stats"] for r in results["rollouts"] if r.get("policy_stats")]
+    if not stats:
+        return []
+    steps = sum(s["steps"] for s in stats)
+    model_p99 = max(s["model_ms_p99"] for s in stats)
+    return [f"overlapped inference: loop {min(s['rate_hz'] for s in stats):.2f} Hz at worst, p99 period "
+            f"{max(s['p99_period_ms'] for s in stats):.1f} ms at worst; model {model_p99:.0f} ms p99; of {steps} steps "
+            f"{sum(s['late'] for s in stats)} from an older chunk than planned, "
+            f"{sum(s['missed'] for s in stats)} misses, {sum(s['startup'] for s in stats)} startup"]
 
 
 def rollout_line(number: int, total: int, r: Rollout) -> str:

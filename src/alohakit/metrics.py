@@ -34,6 +34,9 @@ class Rollout:
         steps: steps executed.
         latencies_s: (steps,) wall time of each ``policy.select_action`` call.
         video: path of the rollout's video, if one was written.
+        policy_stats: the policy's own figures of the rollout, when it reports them
+            (``policy.rollout_stats()``; `alohakit.policies.overlapped`: loop rate, late
+            chunks, misses).
     """
 
     seed: int
@@ -43,6 +46,7 @@ class Rollout:
     steps: int
     latencies_s: np.ndarray
     video: str | None = None
+    policy_stats: dict | None = None
 
 
 def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
@@ -131,6 +135,7 @@ def results_dict(task: str, rollouts: Sequence[Rollout], settings: dict[str, Any
                 "return": r.episode_return,
                 "steps": r.steps,
                 "latency_ms_mean": float(r.latencies_s.mean() * 1e3) if r.steps else 0.0,
+                **({"policy_stats": r.policy_stats} if r.policy_stats is not None else {}),
             }
             for r in rollouts
         ],

@@ -40,6 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episode-len", type=int, default=400, help="steps per rollout (paper: 400)")
     parser.add_argument("--device", default="cpu", choices=DEVICES, help="where the policy runs")
     parser.add_argument("--precision", default="fp32", choices=PRECISIONS, help="inference precision")
+    parser.add_argument("--overlap", action="store_true",
+                        help="compute the next chunk in a background thread while the current one executes, "
+                        "so a model slower than 20 ms never stalls the 50 Hz loop (with --temporal-ensemble: "
+                        "ensemble the chunks that have arrived); the sim then steps in real time")
+    parser.add_argument("--overlap-delay", type=int, metavar="D",
+                        help="with --overlap: planned steps from an observation to the use of its chunk "
+                        "(default: the steps the rollout's first chunk took)")
     parser.add_argument("--rig", metavar="FILE",
                         help="roll out on the real robot of this rig file instead of the sim (serial; "
                         "the robot paces itself at 50 Hz; the robot has no reward, so you are asked after "
@@ -66,10 +73,14 @@ def _check(args: argparse.Namespace) -> None:
     """Reject bad options before anything is loaded, naming the option."""
     for option, value, low in (("--episodes", args.episodes, 1), ("--workers", args.workers, 1),
                                ("--episode-len", args.episode_len, 1), ("--videos", args.videos, 0),
-                               ("--query-every", args.query_every, 1)):
+                               ("--query-every", args.query_every, 1), ("--overlap-delay", args.overlap_delay, 1)):
         if value is not None and value < low:
             kind = "a positive integer" if low == 1 else "an integer >= 0"
             raise ValueError(f"{option} must be {kind}, got {value}")
+    if args.overlap and args.query_every is not None:
+        raise ValueError("--overlap queries the model whenever it is free; drop --query-every")
+    if args.overlap_delay is not None and not args.overlap:
+        raise ValueError("--overlap-delay needs --overlap")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -92,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         temporal_ensemble=args.temporal_ensemble, query_every=args.query_every, videos=args.videos,
         video_size=video_size, workers=args.workers, out=args.out, episode_len=args.episode_len,
         device=args.device, precision=args.precision, rig=args.rig, progress=progress,
-        judge=judge if args.rig is not None else None,
+        judge=judge if args.rig is not None else None, overlap=args.overlap, overlap_delay=args.overlap_delay,
     )
     print(format_summary(results))
     return 0
