@@ -35,11 +35,11 @@ from tqdm import tqdm
 from alohakit import __version__
 from alohakit.data.episode import Episode
 from alohakit.data.hdf5 import COMPRESSIONS, DEFAULT_COMPRESSION, write_episode
+from alohakit.data.recorded import MANIFEST, recording_attrs
 from alohakit.sim.spec import FieldError, SimSpec
 
 logger = logging.getLogger(__name__)
 
-MANIFEST = "manifest.json"
 MANIFEST_FORMAT = 1
 
 #: produce(seed) -> (episode, info with "success" and "max_reward").
@@ -118,13 +118,15 @@ class _Attempt:
     tmp_path: str | None  # the written episode, None if it was not kept
 
 
-def _attempt(produce: Producer, seed: int, out_dir: str, task: str, keep_failed: bool, compression: str) -> _Attempt:
+def _attempt(produce: Producer, seed: int, out_dir: str, task: str, keep_failed: bool, compression: str,
+             recording: dict[str, Any] | None = None) -> _Attempt:
     """One seed, in a worker: produce the episode and, if it is kept, write it to a temp file."""
     episode, info = produce(seed)
     success, max_reward = bool(info["success"]), int(info["max_reward"])
     if not (success or keep_failed):
         return _Attempt(seed, success, max_reward, None)
-    episode.attrs.update(task=task, seed=seed, max_reward=max_reward, success=success)
+    # the recording's settings too (data.recorded): evaluation renders as the data was rendered
+    episode.attrs.update(task=task, seed=seed, max_reward=max_reward, success=success, **(recording or {}))
     tmp = os.path.join(out_dir, f"seed_{seed}.hdf5.tmp")
     write_episode(tmp, episode, compression=compression)
     return _Attempt(seed, success, max_reward, tmp)
@@ -174,6 +176,7 @@ def record(
     budget = 4 * needed + 10 if config.max_attempts is None else config.max_attempts
     attempt = functools.partial(_attempt, produce or default_producer(config.sim), out_dir=str(out),
                                 task=config.sim.task, keep_failed=config.keep_failed,
+                                recording=recording_attrs(config.sim.to_dict()),
                                 compression=config.compression)
     seeds = iter(range(first, first + budget))
 

@@ -1,17 +1,20 @@
-"""``alohakit calibrate``: record a rig's joint offsets and gripper constants, write the
-rig file.
+"""``alohakit calibrate``: record a rig's gripper constants (and, asked for, its joint
+offsets) and write the rig file.
 
-    alohakit calibrate --rig FILE [--out FILE] [--arms leader_left follower_left ...]
+    alohakit calibrate --rig FILE [--out FILE] [--arms leader_left follower_left ...] [--offsets]
 
-With torque off, the operator puts every arm in its zero pose (all six arm joints at
-0 rad: upper arm straight up, forearm level, wrist straight, as in the arm's kinematic
-drawing) and presses Enter: each joint's offset becomes the value that makes that pose
-read 0. Then for each gripper: open it fully (Enter), close it fully (Enter); the two
-joint angles become the gripper's joint calibration (the original aloha's
-aloha_scripts/constants.py, MASTER_GRIPPER_JOINT_OPEN and its kin), and the finger
-positions at open and close are typed in (measured with calipers; Enter keeps the file's
-value). Leaders keep a start-gesture threshold between
-the two. The gripper's joint limits are widened to hold both ends.
+One arm at a time: the operator takes hold of the arm and presses Enter; only then does
+its torque go off (a follower falls without it). For each gripper: open it fully (Enter),
+close it fully (Enter); the two joint angles become the gripper's joint calibration (the
+original aloha's aloha_scripts/constants.py, MASTER_GRIPPER_JOINT_OPEN and its kin), and the
+finger positions at open and close are typed in (measured with calipers; Enter keeps the
+file's value). Leaders keep a start-gesture threshold between the two; the gripper's joint
+limits are widened to hold both ends. With ``--offsets`` the operator first puts the arm in
+its zero pose (all six arm joints at 0 rad: upper arm straight up, forearm level, wrist
+straight, as in the arm's kinematic drawing): a Trossen arm already reads 0 there at tick
+2048 (Interbotix's xs_sdk adds no offset), so an offset only corrects a horn mounted a
+whole quarter turn off and is rounded to quarter turns. Torque comes back on (holding where
+the arm is) before the next arm.
 """
 
 from __future__ import annotations
@@ -22,12 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
+import math
+
 from alohakit.hardware.arm import Arm, open_arms
 from alohakit.hardware.rig import ArmSpec, RigConfig, load_rig, save_rig
 from alohakit.robot import GripperCalibration
 
 GRIPPER_LIMIT_MARGIN = 0.1  # rad beyond the calibrated ends
 GESTURE_FRACTION = 0.4  # start-gesture threshold: this far from close towards open
+QUARTER_TURN = math.pi / 2
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,7 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "without --rig, the shipped file is not overwritten)")
     parser.add_argument("--arms", nargs="+", default=None,
                         help="arm names to calibrate (default: all arms of the rig)")
-    parser.add_argument("--skip-offsets", action="store_true", help="keep the joint offsets")
+    parser.add_argument("--offsets", action="store_true",
+                        help="also record the joint offsets from a zero pose (rounded to quarter turns; "
+                             "default: grippers only)")
 
 
 def raw_angles(arm: Arm) -> np.ndarray:
@@ -46,8 +54,10 @@ def raw_angles(arm: Arm) -> np.ndarray:
 
 
 def with_offsets(spec: ArmSpec, raw: np.ndarray) -> ArmSpec:
-    """The arm spec whose six arm joints read 0 at ``raw`` (the gripper keeps its offset)."""
-    joints = tuple(replace(j, offset=float(-raw[k])) if k < 6 else j for k, j in enumerate(spec.joints))
+    """The arm spec whose six arm joints read 0 at ``raw``, each offset rounded to a whole
+    quarter turn (the gripper keeps its offset)."""
+    joints = tuple(replace(j, offset=float(round(-raw[k] / QUARTER_TURN) * QUARTER_TURN)) if k < 6 else j
+                   for k, j in enumerate(spec.joints))
     return replace(spec, joints=joints)
 
 
@@ -76,32 +86,38 @@ def _ask_float(prompt: str, current: float) -> float:
             print(f"  type a number of millimetres, e.g. {current * 1e3:.2f}")
 
 
-def calibrate(rig: RigConfig, arms: list[Arm], offsets: bool = True) -> RigConfig:
-    """The interactive session (prompts on stdin); returns the calibrated rig."""
+def calibrate(rig: RigConfig, arms: list[Arm], offsets: bool = False) -> RigConfig:
+    """The interactive session (prompts on stdin), one arm at a time; returns the
+    calibrated rig."""
     specs = dict(rig.arms)
     for arm in arms:
+        input(f"{arm.name}: take hold of the arm; its torque goes off when you press Enter ")
         arm.torque(False)
-    if offsets:
-        input("Put every arm in its zero pose (all arm joints at 0 rad), then press Enter ")
-        for arm in arms:
+        if offsets:
+            input(f"{arm.name}: put it in its zero pose (all arm joints at 0 rad), then press Enter ")
             specs[arm.name] = with_offsets(specs[arm.name], raw_angles(arm))
-    for arm in arms:
-        spec = specs[arm.name]
-        gripper_offset = spec.gripper.offset
-        input(f"{arm.name}: open the gripper fully, then press Enter ")
-        opened = float(raw_angles(arm)[6] + gripper_offset)
-        input(f"{arm.name}: close the gripper fully, then press Enter ")
-        closed = float(raw_angles(arm)[6] + gripper_offset)
-        if abs(opened - closed) < 0.05:
-            raise ValueError(f"{arm.name}: the gripper moved only {abs(opened - closed):.3f} rad between "
-                             f"open and closed; move it through its whole range and run calibrate again")
-        position = GripperCalibration(
-            open=_ask_float(f"{arm.name}: finger position when open", spec.gripper_position.open),
-            close=_ask_float(f"{arm.name}: finger position when closed", spec.gripper_position.close),
-        )
-        specs[arm.name] = with_gripper(spec, opened, closed, position)
-        print(f"  {arm.name}: joint open {opened:+.4f} rad, close {closed:+.4f} rad")
+        specs[arm.name] = _gripper(arm, specs[arm.name])
+        input(f"{arm.name}: hold it where it should stay; its torque comes back on when you press Enter ")
+        arm.write_goals(arm.read_positions())
+        arm.torque(True)
     return replace(rig, arms=specs)
+
+
+def _gripper(arm: Arm, spec: ArmSpec) -> ArmSpec:
+    gripper_offset = spec.gripper.offset
+    input(f"{arm.name}: open the gripper fully, then press Enter ")
+    opened = float(raw_angles(arm)[6] + gripper_offset)
+    input(f"{arm.name}: close the gripper fully, then press Enter ")
+    closed = float(raw_angles(arm)[6] + gripper_offset)
+    if abs(opened - closed) < 0.05:
+        raise ValueError(f"{arm.name}: the gripper moved only {abs(opened - closed):.3f} rad between "
+                         f"open and closed; move it through its whole range and run calibrate again")
+    position = GripperCalibration(
+        open=_ask_float(f"{arm.name}: finger position when open", spec.gripper_position.open),
+        close=_ask_float(f"{arm.name}: finger position when closed", spec.gripper_position.close),
+    )
+    print(f"  {arm.name}: joint open {opened:+.4f} rad, close {closed:+.4f} rad")
+    return with_gripper(spec, opened, closed, position)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -113,8 +129,8 @@ def run(args: argparse.Namespace) -> int:
     unknown = [n for n in names if n not in rig.arms]
     if unknown:
         raise ValueError(f"--arms {unknown} are not in the rig; it has {list(rig.arms)}")
-    with open_arms([rig.arms[n] for n in names]) as arms:
-        calibrated = calibrate(rig, arms, offsets=not args.skip_offsets)
+    with open_arms([rig.arms[n] for n in names], safety=rig.safety) as arms:
+        calibrated = calibrate(rig, arms, offsets=args.offsets)
     save_rig(calibrated, out)
     print(f"wrote {out}")
     return 0
