@@ -5,12 +5,14 @@ beside it. ``alohakit demo`` and benchmarks/bench_learning.py call `run_eval` to
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from alohakit.data.recorded import RecordedSetting, recorded_setting
 from alohakit.evaluate import DEFAULT_EVAL_SEED, RigSpec, evaluate, rollout_seeds
 from alohakit.metrics import Rollout
 from alohakit.policies.baselines.registry import check_inference_mode
@@ -18,6 +20,8 @@ from alohakit.sim.spec import SimSpec
 
 #: Camera size of the videos of a policy that reads no camera.
 DEFAULT_VIDEO_SIZE = (240, 320)
+#: Rollout length when neither the option nor the training episodes give one (the paper's).
+DEFAULT_EPISODE_LEN = 400
 
 
 def mode_name(temporal_ensemble: float | None, query_every: int | None, overlap: bool = False) -> str:
@@ -58,9 +62,10 @@ def _policy_factory(run, run_dir, checkpoint, temporal_ensemble, query_every, de
                              precision)
 
 
-def training_data(run) -> tuple[str | None, tuple[int, int] | None, list[int]]:
-    """Task, recorded image size (of the policy's first camera) and seeds of a run's
-    episodes (a `RunInfo`), as far as the data folder still says."""
+def recorded(run) -> RecordedSetting:
+    """How a run's training episodes (a `RunInfo`) were recorded, as far as the data folder
+    still says (alohakit.data.recorded): task, cameras, image size (of the policy's first
+    camera), render mode, episode length, and the seeds of all its episodes."""
     from alohakit.data.hdf5 import EpisodeFile
 
     data = run.data
@@ -73,12 +78,30 @@ def training_data(run) -> tuple[str | None, tuple[int, int] | None, list[int]]:
         reader = next((r for r in open_episodes(first.parent) if r.name == episodes[0]), None)
     else:
         reader = EpisodeFile(first) if first is not None and first.is_file() else None
-    if reader is None:
-        return None, None, seeds
-    with reader as f:
-        task = f.attrs.get("task")
-        size = f.image(run.config.cameras[0], 0).shape[:2] if run.config.cameras else None
-    return (str(task) if task else None), size, seeds
+    camera = run.config.cameras[0] if run.config.cameras else None
+    return recorded_setting(reader, first.parent if first is not None else Path("."), camera, seeds)
+
+
+def training_data(run) -> tuple[str | None, tuple[int, int] | None, list[int]]:
+    """Task, recorded image size (of the policy's first camera) and seeds of a run's
+    episodes (`recorded` has the rest)."""
+    setting = recorded(run)
+    return setting.task, setting.image_size if run.config.cameras else None, setting.seeds
+
+
+def inherit_setting(run_dir, setting: RecordedSetting, episode_len: int | None, render: str | None,
+                    rig: str | None) -> tuple[int, str]:
+    """The rollouts' episode length and render mode: the training episodes' unless given. A
+    given one that differs from what the episodes record is refused, naming both and the fix
+    (an episode's own length, e.g. a real recording's, is only a default)."""
+    for option, given, data in (("--episode-len", episode_len, setting.episode_len),
+                                ("--render", render, None if rig else setting.render)):
+        source = setting.source.get(option[2:].replace("-", "_"))
+        if given is not None and data is not None and given != data and source != "length":
+            raise ValueError(f"{option} {given} but {run_dir} was trained on episodes recorded with {option} {data} "
+                             f"(their {source}); drop {option} to evaluate as the data was recorded, or train "
+                             f"on episodes recorded with {option} {given}")
+    return (episode_len or setting.episode_len or DEFAULT_EPISODE_LEN), (render or setting.render or "fast")
 
 
 def _pick_task(run_dir, task: str | None, data_task: str | None, rig: str | None) -> str:
@@ -115,7 +138,8 @@ def run_eval(
     video_size: tuple[int, int] = DEFAULT_VIDEO_SIZE,
     workers: int = 1,
     out: str | os.PathLike | None = None,
-    episode_len: int = 400,
+    episode_len: int | None = None,
+    render: str | None = None,
     device: str = "cpu",
     precision: str = "fp32",
     rig: str | None = None,
@@ -140,10 +164,13 @@ def run_eval(
 
     run = load_run(run_dir)
     check_inference_mode(run.name, temporal_ensemble, query_every)  # before any worker starts
-    data_task, data_size, training_seeds = training_data(run)
+    setting = recorded(run)  # cameras, size, render mode and length come from the training episodes
+    data_task, data_size, training_seeds = setting.task, setting.image_size, setting.seeds
+    episode_len, render = inherit_setting(run_dir, setting, episode_len, render, rig)
     task = _pick_task(run_dir, task, data_task, rig)
     seeds = rollout_seeds(seed, episodes, training_seeds)
     spec = _env_spec(run.config, task, data_size or run.config.image_size, video_size, episode_len, rig)
+    spec = dataclasses.replace(spec, render=render) if isinstance(spec, SimSpec) else spec
     cams, (height, width) = spec.cameras, (spec.height, spec.width)
     factory = _policy_factory(run, run_dir, checkpoint, temporal_ensemble, query_every, device, precision,
                               overlap, overlap_delay)
@@ -156,6 +183,7 @@ def run_eval(
         "run": str(run_dir), "checkpoint": checkpoint, "mode": mode, "temporal_ensemble_m": temporal_ensemble,
         "query_every": query_every, "chunk_size": chunk_size, "seeds": [seeds[0], seeds[-1]],
         "episode_len": episode_len, "cameras": list(cams), "image_size": [height, width], "workers": workers,
+        "render": render if isinstance(spec, SimSpec) else None, "recorded_setting_from": setting.source,
         "device": device, "precision": precision, "rig": rig, "overlap": overlap, "overlap_delay": overlap_delay,
     }
     results = metrics.results_dict(task, rollouts, settings)
