@@ -77,7 +77,7 @@ def test_opening_never_drops_a_follower(guarded_rig):
     goes off only to write a mode that differs, one joint at a time."""
     with guarded_rig(operator=False) as (rig, emus, leaders, followers):
         for g in followers:
-            g.hold()
+            g.hold(fresh=True)
             g.arm.torque(True)
         before = [g.read().position.copy() for g in followers]
         emus["follower_right"].writes.clear()

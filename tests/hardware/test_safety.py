@@ -83,3 +83,44 @@ def test_gripper_squeezes_to_its_current_limit(guarded_rig):
             peak = max(peak, abs(g.read().current[6]))
         limit_ma = rig.safety.gripper_current_limit * MA_PER_CURRENT_UNIT
         assert peak == pytest.approx(limit_ma, rel=0.02)
+
+
+def test_hold_reuses_the_last_good_state_through_the_clamps_or_writes_nothing(guarded_rig):
+    """A safe stop never reads afresh (the read may be what failed, and a reply to an
+    abandoned request could become a goal): the last good state, limit-clamped, or nothing."""
+    import numpy as np
+
+    from alohakit.hardware.arm import radians_to_ticks
+
+    with guarded_rig(operator=False, gravity=False) as (rig, emus, leaders, followers):
+        g = followers[0]
+        emu = emus[g.name]
+        emu.writes.clear()
+        g.hold()  # never read: nothing to hold
+        g.arm.bus.ping(1)
+        assert not [w for w in emu.writes if w[1] == "Goal_Position"]
+        g.read()
+        emu.set_position(1, 3000)  # the arm moved since: a fresh read would see it
+        g.state = type(g.state)(np.where(np.arange(7) == 6, 9.0, g.state.position), g.state.velocity,
+                                g.state.current)  # a gripper value beyond its limit
+        g.hold()
+        g.arm.bus.ping(1)
+        goals = {w[0]: w[2] for w in emu.writes if w[1] == "Goal_Position"}
+        assert goals[1] == 2048  # the last good state, not the fresh 3000
+        upper = g.arm.spec.gripper.upper
+        assert goals[9] == radians_to_ticks(upper, g.arm.direction[6], g.arm.offset[6])  # clamped
+
+
+def test_a_usb_unplug_is_a_safe_stop(guarded_rig):
+    import pytest
+    import serial
+
+    from alohakit.hardware.safety import SafeStop, stop_safely
+
+    with guarded_rig(operator=False) as (rig, emus, leaders, followers):
+        for g in followers:
+            g.read()
+        with pytest.raises(SafeStop, match="went away") as info:
+            with stop_safely([*leaders, *followers]):
+                raise serial.SerialException("device reports readiness to read but returned no data")
+        assert "holding position" in str(info.value)

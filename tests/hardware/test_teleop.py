@@ -88,15 +88,17 @@ def test_a_silent_motor_stops_the_loop_safely(caplog, guarded_rig):
             if n == 10:
                 emus["follower_right"].inject("silent", motor_id=4)
 
-        caplog.set_level(logging.ERROR)
+        caplog.set_level(logging.INFO)
         with pytest.raises(SafeStop) as e:
             with stop_safely([*leaders, *followers]):
                 run_teleop(tele, cycles=40, on_sample=silence)
         message = str(e.value)
         assert "follower_right elbow (motor 4)" in message and "no reply" in message
-        assert "holding position: follower_left" in message
-        assert "unreachable" in message and "follower_right" in message.split("unreachable")[1]
+        # hold writes the last good state (a sync write, no reply): the right arm's other
+        # motors obey it; the silent one is stopped by its watchdog
+        assert "holding position: follower_left, follower_right" in message
         assert any("safe stop" in r.message for r in caplog.records)
+        assert not any(r.levelno >= logging.WARNING and "safe stop" in r.message for r in caplog.records)
         # The left follower holds where it is.
         left = emus["follower_left"]
         followers[0].arm.bus.ping(1)

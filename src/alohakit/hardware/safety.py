@@ -14,10 +14,13 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import serial
 
 from alohakit.hardware.arm import Arm, ArmState
 from alohakit.hardware.cameras import StaleCameraError
@@ -160,9 +163,24 @@ class GuardedArm:
         self._armed = armed
         self._last_command_s = time.perf_counter()
 
-    def hold(self) -> None:
-        """Make the present position the goal (raises if the arm cannot be reached)."""
-        self.arm.write_goals(self.arm.read_positions())
+    def hold(self, fresh: bool = False) -> None:
+        """Make where the arm is its goal, inside the joint limits (raises if the arm cannot
+        be reached).
+
+        Args:
+            fresh: read the arm now first (the ceremony, before torque goes on: the motors
+                keep their last goal). Without it (a safe stop) the last good state is
+                used, and nothing is written when there is none: the read that just failed
+                is not retried, and what a fresh read returns after a fault (a late reply
+                to an abandoned request) must never become a goal.
+        """
+        if fresh:
+            self.read()
+        if self.state is None:
+            log.warning("%s: never read, so nothing to hold; its Bus_Watchdog stops it if armed", self.name)
+            return
+        present = self.state.position
+        self.arm.write_goals(clamp_goal(present, present, self.clamp.lower, self.clamp.upper, self.clamp.max_step))
         self.clamp.last = None  # the next step starts from the present position
 
 
@@ -210,8 +228,23 @@ def hold_all(arms: list[GuardedArm]) -> str:
 
 
 @contextlib.contextmanager
+def terminate_as_interrupt():
+    """Inside the block SIGTERM raises KeyboardInterrupt, so ``kill`` takes Ctrl-C's path
+    (hold the followers, the summary, exit 130). Only in the main thread; restored after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
 def stop_safely(arms: list[GuardedArm]):
-    """Turn a motor error, a stale camera or Ctrl-C inside the block into a held robot and
+    """Turn a motor error, a stale camera, a port that went away (a USB unplug: pyserial's
+    SerialException, an OSError), Ctrl-C or SIGTERM inside the block into a held robot and
     one SafeStop saying what happened.
 
     Raises:
@@ -221,10 +254,14 @@ def stop_safely(arms: list[GuardedArm]):
         yield
     except KeyboardInterrupt as e:
         held = hold_all(arms)
-        log.warning("Ctrl-C: stopped; %s", held)
+        # The SafeStop carries the message; whoever catches it prints it once. A warning
+        # here (Python prints those by default) printed it twice, glued to the stats line.
+        log.info("Ctrl-C: stopped; %s", held)
         raise SafeStop(f"stopped by Ctrl-C; {held}", interrupted=True) from e
-    except (MotorError, StaleCameraError) as e:
+    except (MotorError, StaleCameraError, serial.SerialException, ConnectionError) as e:
         what = describe_motor_error(e, arms) if isinstance(e, MotorError) else str(e)
+        if isinstance(e, serial.SerialException):
+            what = f"a motor port went away (USB unplugged?): {e}"
         held = hold_all(arms)
-        log.error("safe stop: %s; %s", what, held)
+        log.info("safe stop: %s; %s", what, held)
         raise SafeStop(f"safe stop: {what}; {held}") from e

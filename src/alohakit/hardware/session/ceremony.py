@@ -104,7 +104,7 @@ def torque_on(g: GuardedArm) -> None:
     bus, ids = g.arm.bus, g.arm.ids
     off = [i for i, on in zip(ids, bus.sync_read(ids, "Torque_Enable")) if not on]
     if off:
-        g.hold()
+        g.hold(fresh=True)
         for motor_id in off:
             bus.write(motor_id, "Torque_Enable", 1)
 
@@ -178,7 +178,7 @@ def opening(leaders: list[GuardedArm], followers: list[GuardedArm], current_limi
 def end_episode(leaders: list[GuardedArm], followers: list[GuardedArm]) -> None:
     """After an episode: leaders torque on where they are, follower grippers open."""
     for g in leaders:
-        g.hold()
+        g.hold(fresh=True)
         g.arm.torque(True)
     opened = [_pose([np.nan] * 6, g.arm.spec.gripper_joint.open) for g in followers]
     move(followers, opened, GRIPPER_MOVE_S)
