@@ -33,7 +33,9 @@ import serial
 from dynamixel_sdk import GroupSyncWrite, PortHandler, robotis_def
 
 from alohakit.hardware.dynamixel import errors
-from alohakit.hardware.dynamixel.port import CheckedPacketHandler, PortHandler2, ensure_low_latency
+from alohakit.hardware.dynamixel.port import (
+    PTY_MIN_TIMEOUT_MS, CheckedPacketHandler, PortHandler2, ensure_low_latency, is_pseudo_terminal,
+)
 from alohakit.hardware.dynamixel.protocol import ALERT_BIT, MAX_ID, StatusError
 from alohakit.hardware.dynamixel.registers import (
     BAUD_RATES,
@@ -97,7 +99,8 @@ class DynamixelBus:
     def open(self) -> DynamixelBus:
         """Open the port. Raises ConnectionError saying how to fix a missing port or a slow
         USB latency timer (UsbLatencyError)."""
-        handler = PortHandler2(self.port, self.timeout_ms)
+        timeout_ms = max(self.timeout_ms, PTY_MIN_TIMEOUT_MS) if is_pseudo_terminal(self.port) else self.timeout_ms
+        handler = PortHandler2(self.port, timeout_ms)
         handler.baudrate = self.baudrate
         try:
             handler.openPort()

@@ -45,6 +45,17 @@ _ID, _LEN, _INSTRUCTION = 4, 5, 7  # byte offsets in every packet (protocol.py's
 _TX_PARAMS, _ERROR, _PARAMS = 8, 8, 9  # an instruction's parameters; a status's error, parameters
 
 
+#: The least reply timeout on a pseudo-terminal: there the motors are an emulator sharing
+#: the host's CPUs, which a loaded machine deschedules for tens of ms (a real bus's motors
+#: answer on their own clock). 10 ms there made runs end in "no reply before the timeout".
+PTY_MIN_TIMEOUT_MS = 50.0
+
+
+def is_pseudo_terminal(port: str) -> bool:
+    """Whether ``port`` (symlinks resolved) is a pseudo-terminal, i.e. an emulated bus."""
+    return os.path.realpath(port).startswith("/dev/pts/")
+
+
 class UsbLatencyError(ConnectionError):
     """The adapter's latency timer is above 1 ms and could not be lowered."""
 

@@ -51,8 +51,8 @@ class MotorChainEmulator:
         secondary: shadow ID -> master ID; sets the shadow's Secondary_ID.
         time_constant_s: the first-order lag of the position response.
         late_reply_s: how late a "late_reply" fault answers; longer than the host's timeout
-            (dynamixel-sdk adds the packet's wire time to alohakit's 10 ms default), so it
-            arrives while the host waits for its next request's reply.
+            on a pty (hardware/dynamixel/port.py: PTY_MIN_TIMEOUT_MS, 50 ms), so it arrives
+            while the host waits for its next request's reply.
         boot_s: how long a motor stays silent after a REBOOT.
         max_log: :attr:`writes` and :attr:`transactions` keep at most this many entries
             (the oldest half is dropped when full), so a long session does not grow forever.
@@ -79,7 +79,7 @@ class MotorChainEmulator:
         baudrate: int = 1_000_000,
         secondary: dict[int, int] | None = None,
         time_constant_s: float = 0.1,
-        late_reply_s: float = 0.015,
+        late_reply_s: float = 0.08,
         boot_s: float = 0.05,
         max_log: int = 100_000,
         stored: dict[int, dict[str, int]] | None = None,
