@@ -242,9 +242,42 @@ def test_eval_rejects_training_seeds_and_another_task(tiny_run):
     from alohakit.evaluate_run import run_eval
 
     with pytest.raises(ValueError, match="seeds of the training episodes"):
-        run_eval(tiny_run, episodes=3, seed=0, videos=0, episode_len=5)
+        run_eval(tiny_run, episodes=3, seed=0, videos=0)
     with pytest.raises(ValueError, match="trained on transfer_cube"):
-        run_eval(tiny_run, task="insertion", episodes=1, videos=0, episode_len=5)
+        run_eval(tiny_run, task="insertion", episodes=1, videos=0)
+
+
+def test_eval_inherits_the_recorded_setting_and_refuses_another(tiny_run, tmp_path):
+    from alohakit.data.hdf5 import EpisodeFile
+    from alohakit.evaluate_run import recorded, run_eval
+    from alohakit.checkpoint import load_run
+
+    attrs = EpisodeFile(tiny_run.parent / "data" / "episode_0.hdf5").attrs
+    assert (attrs["render"], attrs["episode_len"], attrs["cameras"], attrs["height"], attrs["width"]) == (
+        "fast", EPISODE_LEN, "top", 32, 32)
+    setting = recorded(load_run(tiny_run))
+    assert (setting.render, setting.episode_len, setting.source["episode_len"]) == ("fast", EPISODE_LEN, "attributes")
+    results = run_eval(tiny_run, episodes=1, videos=0, out=tmp_path / "r.json")  # no length given: the data's
+    assert results["rollouts"][0]["steps"] == EPISODE_LEN and results["settings"]["render"] == "fast"
+    with pytest.raises(ValueError, match=rf"--episode-len 400 but .* --episode-len {EPISODE_LEN} .*drop --episode-len"):
+        run_eval(tiny_run, episodes=1, videos=0, episode_len=400)
+    with pytest.raises(ValueError, match="--render stock but .* --render fast"):
+        run_eval(tiny_run, episodes=1, videos=0, render="stock")
+
+
+def test_old_episodes_take_the_setting_from_the_manifest(tmp_path, write_episodes):
+    from alohakit.data.hdf5 import EpisodeFile
+    from alohakit.data.recorded import recorded_setting
+
+    (path,) = write_episodes(tmp_path, [7], cameras=("top",), image_hw=(32, 40))
+    (tmp_path / "manifest.json").write_text(json.dumps({"render": "stock", "episode_len": 300, "cameras": ["top"],
+                                                         "height": 32, "width": 40, "task": "insertion"}))
+    setting = recorded_setting(EpisodeFile(path), tmp_path, "top", [])
+    assert (setting.render, setting.episode_len, setting.image_size) == ("stock", 300, (32, 40))
+    assert setting.source["render"] == "manifest.json" and setting.task == "synthetic"  # the file's own attribute
+    (tmp_path / "manifest.json").unlink()
+    bare = recorded_setting(EpisodeFile(path), tmp_path, "top", [])
+    assert (bare.render, bare.episode_len, bare.source["episode_len"]) == (None, 7, "length")
 
 
 def test_act_rollouts_equal_across_worker_counts(tiny_run, tmp_path):
@@ -261,13 +294,13 @@ def test_eval_overlap_runs_the_model_in_the_background_at_the_robot_rate(tiny_ru
     from alohakit.cli import main
 
     out = tmp_path / "results.json"
-    argv = ["eval", "--run", str(tiny_run), "--episodes", "1", "--workers", "1", "--episode-len", "40",
+    argv = ["eval", "--run", str(tiny_run), "--episodes", "1", "--workers", "1",
             "--overlap", "--temporal-ensemble", "0.01", "--videos", "0", "--out", str(out)]
     assert main(argv) == 0
     results = json.loads(out.read_text())
     assert results["settings"]["mode"] == "overlap_te0.01" and results["settings"]["overlap"]
     (stats,) = [r["policy_stats"] for r in results["rollouts"]]
-    assert stats["steps"] == 40 and stats["chunks"] >= 10 and stats["missed"] == 0
+    assert stats["steps"] == EPISODE_LEN and stats["chunks"] >= 10 and stats["missed"] == 0
     assert 40 < stats["rate_hz"] < 51  # the sim stepped on the robot's 50 Hz clock
     assert "overlapped inference: loop" in capsys.readouterr().out
     assert main(["eval", "--run", str(tiny_run), "--overlap", "--query-every", "2"]) != 0

@@ -246,3 +246,28 @@ def test_ddp_two_processes_match_one_process(tmp_path, write_episodes):
     np.testing.assert_allclose(np.asarray(h2["train"]), np.asarray(h1["train"]), rtol=1e-5)
     np.testing.assert_allclose(np.asarray(h2["val"]), np.asarray(h1["val"]), rtol=1e-5)
     assert not any(Path(tmp_path / "two").glob(".*.tmp"))
+
+
+def test_ddp_ranks_draw_their_own_noise_and_resume_exactly(tmp_path, write_episodes):
+    data = tmp_path / "data"
+    write_episodes(data, [20, 30, 25, 15], cameras=(), env_state_dim=7)
+    # Dropout and the CVAE on: each rank must draw its own masks and noise, and resume them.
+    common = ["--data", str(data), "--device", "cpu", "--val-every", "2", "--preset", "state", "--precision",
+              "fp32", "--lr", "3e-3"] + [f"--set={k}={v}" for k, v in TINY.items()] + ["--set=dropout=0.2"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+    def torchrun(out, *extra):
+        subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                        "-m", "alohakit", "train", "--out", str(out), *extra], check=True, env=env,
+                       capture_output=True, timeout=300)
+
+    torchrun(tmp_path / "full", *common, "--steps", "4")
+    state = torch.load(tmp_path / "full" / "train_state.pt", weights_only=True)
+    ranks = state["rng_ranks"]
+    assert len(ranks) == 2 and not torch.equal(ranks[0]["torch"], ranks[1]["torch"])
+    torchrun(tmp_path / "cut", *common, "--steps", "2")
+    torchrun(tmp_path / "cut", "--resume", "--steps", "4", "--device", "cpu", "--val-every", "2")
+    cut = torch.load(tmp_path / "cut" / "train_state.pt", weights_only=True)
+    np.testing.assert_allclose(np.asarray(cut["history"]["train"]), np.asarray(state["history"]["train"]),
+                               rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(cut["history"]["val"]), np.asarray(state["history"]["val"]), rtol=1e-6)

@@ -9,6 +9,7 @@ from alohakit.devices import DEVICES
 from alohakit.evaluate import DEFAULT_EVAL_SEED
 from alohakit.evaluate_run import DEFAULT_VIDEO_SIZE, format_summary, rollout_line, run_eval
 from alohakit.policies.config import PRECISIONS
+from alohakit.sim.render import RENDER_MODES
 from alohakit.sim.suite import TASK_NAMES
 
 
@@ -37,7 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="parallel rollout processes, one torch thread each (default: all cores)")
     parser.add_argument("--out", help="results JSON (default RUN/eval_<checkpoint>_<mode>.json; videos in "
                         "a folder next to it)")
-    parser.add_argument("--episode-len", type=int, default=400, help="steps per rollout (paper: 400)")
+    parser.add_argument("--episode-len", type=int, help="steps per rollout (default: the training episodes' "
+                        "recorded length, else 400; one that differs from the recording is refused)")
+    parser.add_argument("--render", choices=RENDER_MODES, help="sim render mode (default: the training "
+                        "episodes' recorded one, else fast; one that differs from the recording is refused)")
     parser.add_argument("--device", default="cpu", choices=DEVICES, help="where the policy runs")
     parser.add_argument("--precision", default="fp32", choices=PRECISIONS, help="inference precision")
     parser.add_argument("--overlap", action="store_true",
@@ -101,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     results = run_eval(
         args.run, task=args.task, episodes=args.episodes, seed=args.seed, checkpoint=args.checkpoint,
         temporal_ensemble=args.temporal_ensemble, query_every=args.query_every, videos=args.videos,
-        video_size=video_size, workers=args.workers, out=args.out, episode_len=args.episode_len,
+        video_size=video_size, workers=args.workers, out=args.out, episode_len=args.episode_len, render=args.render,
         device=args.device, precision=args.precision, rig=args.rig, progress=progress,
         judge=judge if args.rig is not None else None, overlap=args.overlap, overlap_delay=args.overlap_delay,
     )
