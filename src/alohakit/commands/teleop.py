@@ -26,7 +26,7 @@ from alohakit.commands._rig_session import (
 from alohakit.hardware.arm import open_arms
 from alohakit.hardware.loop import LoopSummary
 from alohakit.hardware.rig import load_rig
-from alohakit.hardware.safety import GuardedArm, SafeStop, stop_safely
+from alohakit.hardware.safety import GuardedArm, SafeStop, stop_safely, terminate_as_interrupt
 from alohakit.hardware.session import ceremony
 from alohakit.hardware.session.episodes import RecordSettings
 from alohakit.hardware.session.teleop import Teleop, run_teleop
@@ -54,11 +54,12 @@ def run(args: argparse.Namespace) -> int:
         sim_spec(args)  # a bad task, camera or size fails before the rig is read
     rig = load_rig(args.rig)
     try:
-        if args.sim:
-            settings = RecordSettings(task=args.sim, episodes=1, steps=args.steps, out_dir=Path("."))
-            run_sim_session(args, rig, settings, keys_if_terminal(), record=False)
-        else:
-            _run_real(args, rig, options)
+        with terminate_as_interrupt():  # `kill` holds the followers like Ctrl-C
+            if args.sim:
+                settings = RecordSettings(task=args.sim, episodes=1, steps=args.steps, out_dir=Path("."))
+                run_sim_session(args, rig, settings, keys_if_terminal(), record=False)
+            else:
+                _run_real(args, rig, options)
     except SafeStop as e:
         if not e.interrupted:
             raise
