@@ -106,8 +106,8 @@ def ensure_low_latency(port: str, sysfs_root=None, ser=None, allow_slow: bool = 
         return float(ms)
     message = (f"{port}: the USB adapter's latency timer is {ms} ms ({path}); every motor reply waits "
                f"that long, too slow for 50 Hz. Fix it for good with the udev rule\n  {UDEV_LATENCY_RULE}\n"
-               "(`alohakit setup --rig FILE --write` installs it), or now with "
-               f"`echo 1 | sudo tee {path}`")
+               "in /etc/udev/rules.d/99-alohakit.rules (then `sudo udevadm control --reload-rules && "
+               f"sudo udevadm trigger`), or now with `echo 1 | sudo tee {path}`")
     if not allow_slow:
         raise UsbLatencyError(message)
     log.warning("%s; going on with timeouts that allow for it", message)
