@@ -109,3 +109,21 @@ def test_new_motor_at_factory_baud_is_found_and_moved_to_aloha_settings(capsys):
         capsys.readouterr()
         assert run("scan", "--port", emu.port, "--ids", "0-9") == 0
         assert "ID   4  XM430-W350" in capsys.readouterr().out
+
+
+def test_scan_writes_a_rig_skeleton(tmp_path, capsys):
+    from alohakit.hardware.rig import load_rig
+
+    kit = ["XM430-W350"] * 5 + ["XL430-W250", "XC430-W150"]  # a Trossen leader
+    models = {i: kit[j] for j, ids in enumerate([[1], [2, 3], [4, 5], [6], [7], [8], [9]]) for i in ids}
+    out = tmp_path / "my_rig.toml"
+    with MotorChainEmulator(models) as emu:
+        assert run("scan", "--port", emu.port, "--ids", "1-9", "--rig-out", str(out), "--arm", "leader_right") == 0
+        rig = load_rig(out)
+        arm = rig.arms["leader_right"]
+        assert arm.port == emu.port and arm.role == "leader" and arm.side == "right"
+        assert [j.model for j in arm.joints] == kit
+        assert arm.joint("shoulder").ids == (2, 3)
+    assert "wrote leader_right" in capsys.readouterr().out
+    with MotorChainEmulator({1: "XM540-W270"}) as emu:
+        assert run("scan", "--port", emu.port, "--ids", "1-9", "--rig-out", str(out)) == 2  # not an arm

@@ -1,22 +1,27 @@
 """``alohakit motors``: find motors on a bus, read and write their registers by name.
 
-    alohakit motors scan   --port PORT [--baud 1000000] [--ids 0-252]
+    alohakit motors scan   --port PORT [--baud 1000000] [--ids 0-252] [--rig-out FILE [--arm NAME]]
     alohakit motors get    --port PORT --id N REGISTER
     alohakit motors set    --port PORT --id N REGISTER VALUE
     alohakit motors reboot --port PORT --id N
 
 ``scan`` is the first thing to run when a motor "cannot be found": it lists every ID that
-answers a PING with its model and any hardware error.
+answers a PING with its model and any hardware error. ``--rig-out FILE`` writes what it
+found as one arm of a rig file (added to FILE if it exists): the shipped rig's entry for
+that arm with this port, baud rate and the models found, to edit from there.
 """
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
+from pathlib import Path
 
 from alohakit.hardware.dynamixel.bus import DynamixelBus
 from alohakit.hardware.dynamixel.errors import describe_hardware_error
 from alohakit.hardware.dynamixel.protocol import MAX_ID
 from alohakit.hardware.dynamixel.registers import BAUD_RATES, MODEL_NAMES, register
+from alohakit.hardware.rig import ROLES, SIDES, RigConfig, load_rig, save_rig
 
 
 def parse_ids(text: str) -> list[int]:
@@ -50,6 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     scan = with_bus("scan", "list the IDs and models that answer a PING", motor=False)
     scan.add_argument("--ids", type=parse_ids, default=list(range(MAX_ID + 1)),
                       help="IDs to look for, e.g. 1-9 or 1,2,5-7 (default 0-252)")
+    scan.add_argument("--rig-out", default=None, metavar="FILE",
+                      help="write the motors found as an arm of this rig file (added if it exists)")
+    scan.add_argument("--arm", default=None, metavar="NAME",
+                      help="the arm's name with --rig-out: leader_left, follower_right, ... "
+                           "(default: follower_left if an XM540-W270 answers, else leader_left)")
     get = with_bus("get", "read a register by name", motor=True)
     get.add_argument("register", help="register name, e.g. Present_Position")
     set_ = with_bus("set", "write a register by name", motor=True)
@@ -91,7 +101,30 @@ def _scan(bus: DynamixelBus, args) -> int:
             if bits:
                 line += f"  HARDWARE ERROR: {describe_hardware_error(bits)}; run `alohakit motors reboot`"
         print(line)
+    if args.rig_out:
+        arm = rig_skeleton(found, args.port, args.baud, args.arm, args.rig_out)
+        print(f"wrote {arm} to {args.rig_out}; check its joint limits, directions and gripper calibration")
     return 0
+
+
+def rig_skeleton(found: dict[int, int], port: str, baud: int, name: str | None, path: str) -> str:
+    """Add the scanned arm to the rig file ``path`` (created from the shipped rig's entry for
+    the arm); returns the arm's name. ValueError if the IDs are not those of an ALOHA arm."""
+    models = {i: MODEL_NAMES.get(m, str(m)) for i, m in found.items()}
+    name = name or ("follower_left" if "XM540-W270" in models.values() else "leader_left")
+    role, _, side = name.partition("_")
+    if role not in ROLES or side not in SIDES:
+        raise ValueError(f"--arm {name!r} must be ROLE_SIDE with ROLE in {ROLES} and SIDE in {SIDES}")
+    shipped = load_rig()
+    template = shipped.arm(role, side)
+    if set(models) != set(template.motor_models):
+        raise ValueError(f"found IDs {sorted(models)} on {port}; an ALOHA arm has {sorted(template.motor_models)}. "
+                         f"Set the IDs first (alohakit motors set ... ID N, one motor on the bus at a time)")
+    joints = tuple(replace(j, model=models[j.master_id]) for j in template.joints)
+    arm = replace(template, name=name, port=port, baudrate=baud, joints=joints)
+    rig = load_rig(path) if Path(path).exists() else RigConfig("scanned", {}, {}, shipped.safety)
+    save_rig(replace(rig, arms={**rig.arms, name: arm}, source=None), path)
+    return name
 
 
 def _get(bus: DynamixelBus, args) -> int:
