@@ -20,8 +20,9 @@ LAYERS: dict[str, int] = {
     "metrics": 3, "checkpoint": 3, "plots": 3, "process_group": 3, "train_config": 3,
     "train": 4, "evaluate": 4, "record_sim": 4, "lerobot_policy": 4,
     "evaluate_run": 5, "train_baselines": 5,
-    "commands": 6,
-    "cli": 7, "__main__": 8,
+    "experiment": 6,
+    "commands": 7,
+    "cli": 8, "__main__": 9,
 }
 
 

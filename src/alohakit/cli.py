@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("plot", "plot qpos against action for all 14 dimensions of an episode"),
     "train": ("train", "train a policy (ACT) on a folder of episodes"),
     "eval": ("evaluate", "roll out a trained policy in the sim or on the robot"),
+    "experiment": ("experiment", "train and evaluate a grid of cells from a TOML spec into the paper's tables"),
     "teleop": ("teleop", "leader-to-follower teleoperation at 50 Hz (real or sim followers)"),
     "record": ("record", "record human demonstrations on the real robot"),
     "calibrate": ("calibrate", "record a rig's gripper constants and joint offsets"),

@@ -1,0 +1,157 @@
+"""An experiment's figures from its cells' results: the markdown table in the paper's
+layout (Table 1: a row per method, the stage columns of each task, "scripted | human" when
+a task has both), the per-seed Wilson intervals, JSON, and a plot per sweep (success
+against the swept value; Figure 8a's layout).
+
+Figures are test-rollout percentages; mean and sample standard deviation (n - 1) over the
+training seeds of a group (a cell at one sweep point); the 95 % Wilson interval of each
+seed's test success.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from alohakit.metrics import wilson_interval
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    mean = sum(values) / len(values)
+    if len(values) < 2:
+        return mean, 0.0
+    return mean, math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1))
+
+
+def groups(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One entry per group (cell at one sweep point) with its seeds' figures, spec order."""
+    by_group: dict[str, list[dict[str, Any]]] = {}
+    for r in results:
+        if "error" not in r:
+            by_group.setdefault(r["group"], []).append(r)
+    out = []
+    for group, rs in by_group.items():
+        first = rs[0]
+        stages = {name: _mean_std([100 * r["test"]["stages"][name] for r in rs]) for name in first["test"]["stages"]}
+        seeds = []
+        for r in rs:
+            k, n = r["test"]["successes"], r["test"]["episodes"]
+            low, high = wilson_interval(k, n)
+            seeds.append({"seed": r["seed"], "successes": k, "episodes": n, "ci95": [low, high],
+                          "chosen": r["chosen"]})
+        out.append({
+            "group": group, "name": first["name"], "label": first["label"], "index": first["index"],
+            "point": first["point"], "task": first["task"], "data": first["data"], "operator": first["operator"],
+            "seeds": seeds,
+            "success": _mean_std([100 * r["test"]["success_rate"] for r in rs]),
+            "stages": {name: {"mean": m, "std": s} for name, (m, s) in stages.items()},
+        })
+    return out
+
+
+def _fmt(mean: float, std: float, n: int) -> str:
+    return f"{mean:.0f}" if n < 2 else f"{mean:.0f} ± {std:.0f}"
+
+
+def _row_label(g: dict[str, Any]) -> str:
+    point = ", ".join(f"{k}={v}" for k, v in g["point"].items())
+    return f"{g['label']} ({point})" if point else g["label"]
+
+
+def markdown(title: str, gs: list[dict[str, Any]], failed: list[dict[str, Any]]) -> str:
+    """The Table 1 layout, then the per-seed intervals, then the failed cells."""
+    from alohakit.sim.suite import SUITE
+
+    tasks = list(dict.fromkeys(g["task"] for g in gs))
+    datas = {t: list(dict.fromkeys(g["data"] for g in gs if g["task"] == t)) for t in tasks}
+    rows = list(dict.fromkeys(_row_label(g) for g in gs))
+    header, rule = ["method"], ["---"]
+    for t in tasks:
+        for stage, _ in SUITE[t].milestones:
+            header.append(f"{t}: {stage}")
+            rule.append("---:")
+    lines = [f"# {title}", "", "Test success (%) per stage, mean ± std over training seeds; each task's cells "
+             "read " + "; ".join(f"{t}: {' | '.join(datas[t])}" for t in tasks) + ".", "",
+             "| " + " | ".join(header) + " |", "| " + " | ".join(rule) + " |"]
+    for row in rows:
+        cells = [row]
+        for t in tasks:
+            for stage, _ in SUITE[t].milestones:
+                parts = []
+                for d in datas[t]:
+                    g = next((g for g in gs if _row_label(g) == row and g["task"] == t and g["data"] == d), None)
+                    parts.append("–" if g is None else _fmt(g["stages"][stage]["mean"], g["stages"][stage]["std"],
+                                                            len(g["seeds"])))
+                cells.append(" | ".join(parts).replace("|", "\\|"))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Each seed: test successes, 95 % Wilson interval, the checkpoint and mode chosen on validation.",
+              "", "| method | task | data | seed | success | 95 % CI | chosen |", "| --- | --- | --- | ---: | ---: | --- | --- |"]
+    for g in gs:
+        for s in g["seeds"]:
+            lines.append(f"| {_row_label(g)} | {g['task']} | {g['data']} | {s['seed']} | {s['successes']}/"
+                         f"{s['episodes']} | {100 * s['ci95'][0]:.0f}–{100 * s['ci95'][1]:.0f} % | "
+                         f"{s['chosen']['checkpoint']}/{s['chosen']['mode']} |")
+    if failed:
+        lines += ["", "Failed cells (rerun the experiment to retry them):", ""]
+        lines += [f"- {f['cell']} ([[cell]] {f['index']}): {f['error']}" for f in failed]
+    return "\n".join(lines) + "\n"
+
+
+def sweep_series(gs: list[dict[str, Any]]) -> dict[str, dict[str, list[tuple[Any, float, float]]]]:
+    """swept key -> line (cell name and the other swept values) -> [(value, mean, std)]."""
+    series: dict[str, dict[str, list]] = {}
+    for g in gs:
+        for key, value in g["point"].items():
+            others = ", ".join(f"{k}={v}" for k, v in g["point"].items() if k != key)
+            line = f"{g['name']}" + (f" ({others})" if others else "")
+            series.setdefault(key, {}).setdefault(line, []).append((value, *g["success"]))
+    return series
+
+
+def plot_sweeps(gs: list[dict[str, Any]], out_dir: Path) -> list[Path]:
+    """One png per swept key: test success against the value, a line per cell, std bars."""
+    series = sweep_series(gs)
+    if not series:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for key, lines in series.items():
+        fig, ax = plt.subplots(figsize=(6, 4))
+        numeric = all(isinstance(v, (int, float)) for pts in lines.values() for v, _, _ in pts)
+        for line, pts in lines.items():
+            xs = [v if numeric else str(v) for v, _, _ in pts]
+            ax.errorbar(xs, [m for _, m, _ in pts], yerr=[s for _, _, s in pts], marker="o", capsize=3, label=line)
+        if numeric and min(v for pts in lines.values() for v, _, _ in pts) > 0:
+            ax.set_xscale("log")
+        ax.set_xlabel(key)
+        ax.set_ylabel("test success (%)")
+        ax.set_ylim(-2, 102)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = out_dir / f"sweep_{key}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def aggregate(title: str, results: list[dict[str, Any]], out: Path) -> dict[str, Any]:
+    """Writes OUT/results.md, OUT/results.json and OUT/plots/sweep_<key>.png."""
+    from alohakit.experiment.runner import write_json
+
+    gs = groups(results)
+    failed = [r for r in results if "error" in r]
+    summary = {"title": title, "groups": gs, "failed": [{k: f[k] for k in ("cell", "index", "error")} for f in failed],
+               "cells": len(results)}
+    write_json(out / "results.json", summary)
+    tmp = out / "results.md.tmp"
+    tmp.write_text(markdown(title, gs, failed))
+    tmp.replace(out / "results.md")
+    summary["plots"] = [str(p) for p in plot_sweeps(gs, out / "plots")]
+    return summary

@@ -1,0 +1,268 @@
+"""Running an experiment's cells: record shared data once, train, choose, test, resume.
+
+Per cell, in OUT/cells/<id>/: ``run/`` (the training run), ``budget.json`` (steps a
+minutes budget came to), ``trained.json`` (training finished), ``val/<checkpoint>_<mode>.json``
+(one validation evaluation per candidate), ``test.json`` (the chosen candidate on the test
+seeds), ``result.json`` (written atomically last: a cell with it is never rerun) or
+``error.json`` (the cell crashed; a rerun tries it again). Every step checks for its file
+first, so a rerun after Ctrl-C or a crash continues where the cell stopped, its training
+with ``resume=True``.
+
+The protocol: training episodes (the data), validation rollouts (seeds from the cell's
+split_seed) choose the checkpoint and inference mode, and test rollouts (seeds from
+split_seed + TEST_SEED_OFFSET) of that choice only are the reported figures. The selection
+is done here, on `alohakit.evaluate_run.run_eval`'s ``seed``/``episodes``/``out``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import multiprocessing
+import os
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from alohakit.experiment.spec import TEST_SEED_OFFSET, Cell, DataSource, Spec, parse_mode
+
+#: steps of the short first run that measures a minutes budget's step rate.
+PROBE_STEPS = 20
+
+
+@dataclass(frozen=True)
+class Backend:
+    """What the runner calls; tests inject fast fakes (module-level, so picklable).
+
+    record(out_dir, recipe) records a recipe's folder (resumable); train(cell, data_dir,
+    run_dir, steps, resume) trains; evaluate(cell, run_dir, checkpoint, mode, seed,
+    episodes, out, episode_len) evaluates and returns the results dict (as run_eval)."""
+
+    record: Callable[..., Any]
+    train: Callable[..., Any]
+    evaluate: Callable[..., dict[str, Any]]
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Atomically: a temporary file renamed into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def _read(path: Path) -> Any:
+    return json.loads(path.read_text())
+
+
+def cell_dir(out: Path, cell: Cell) -> Path:
+    return out / "cells" / cell.id
+
+
+def data_dir(out: Path, source: DataSource) -> Path:
+    return Path(source.dir) if source.dir is not None else out / "data" / source.name
+
+
+def run_cell(cell: Cell, out: Path, backend: Backend) -> dict[str, Any]:
+    """Train, choose on validation, test; the cell's result (cached in result.json)."""
+    where = cell_dir(out, cell)
+    result_path = where / "result.json"
+    if result_path.exists():
+        return _read(result_path)
+    data = data_dir(out, cell.data)
+    run = where / "run"
+    steps = _steps(cell, where, data, run, backend)
+    if not (where / "trained.json").exists():
+        started = time.monotonic()
+        backend.train(cell, str(data), str(run), steps, _has_state(run))
+        write_json(where / "trained.json", {"steps": steps, "seconds_last_session": time.monotonic() - started})
+    episode_len = cell.episode_len  # None: run_eval takes the data's (length and render mode)
+    candidates = []
+    for checkpoint in cell.checkpoints:
+        for mode in cell.inference:
+            path = where / "val" / f"{checkpoint}_{mode}.json"
+            res = _read(path) if path.exists() else backend.evaluate(
+                cell, str(run), checkpoint, mode, cell.split_seed, cell.val_rollouts, str(path), episode_len)
+            candidates.append({"checkpoint": checkpoint, "mode": mode, "success_rate": res["success_rate"],
+                               "mean_return": res["mean_return"]})
+    # highest validation success, then return; ties keep the spec's order
+    pick = max(candidates, key=lambda c: (c["success_rate"], c["mean_return"], -candidates.index(c)))
+    test_path = where / "test.json"
+    test = _read(test_path) if test_path.exists() else backend.evaluate(
+        cell, str(run), pick["checkpoint"], pick["mode"], cell.split_seed + TEST_SEED_OFFSET, cell.test_rollouts,
+        str(test_path), episode_len)
+    result = {
+        "cell": cell.id, "group": cell.group, "name": cell.name, "label": cell.label, "index": cell.index,
+        "point": cell.point, "seed": cell.seed, "policy": cell.policy, "task": cell.task, "data": cell.data.name,
+        "operator": (cell.data.recipe or {}).get("operator"), "steps": steps,
+        "episode_len": test.get("settings", {}).get("episode_len", episode_len),
+        "validation": candidates, "chosen": {"checkpoint": pick["checkpoint"], "mode": pick["mode"]},
+        "test": {key: test[key] for key in ("episodes", "successes", "success_rate", "success_ci95", "stages",
+                                            "mean_return", "latency_ms") if key in test},
+    }
+    write_json(result_path, result)
+    (where / "error.json").unlink(missing_ok=True)
+    return result
+
+
+def _has_state(run: Path) -> bool:
+    from alohakit.checkpoint import train_state_path
+
+    return train_state_path(run).exists()
+
+
+def _steps(cell: Cell, where: Path, data: Path, run: Path, backend: Backend) -> int:
+    """The cell's step budget; a minutes budget is measured once (budget.json) by a short
+    first run of PROBE_STEPS, whose run the full training then resumes."""
+    if cell.minutes is None:
+        return cell.steps
+    path = where / "budget.json"
+    if path.exists():
+        return _read(path)["steps"]
+    started = time.monotonic()
+    backend.train(cell, str(data), str(run), PROBE_STEPS, _has_state(run))
+    seconds = max(time.monotonic() - started, 1e-6)
+    steps = max(PROBE_STEPS, int(cell.minutes * 60 / seconds * PROBE_STEPS))
+    write_json(path, {"minutes": cell.minutes, "probe_steps": PROBE_STEPS, "probe_s": seconds, "steps": steps})
+    return steps
+
+
+# -- the grid --------------------------------------------------------------------------
+
+
+def _guarded(cell: Cell, out: Path, backend: Backend, threads: int) -> dict[str, Any]:
+    """run_cell, a crash turned into error.json and an {"error": ...} result."""
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    try:
+        return run_cell(cell, out, backend)
+    except Exception as error:  # one cell's crash never stops the others
+        report = {"cell": cell.id, "index": cell.index, "error": f"{type(error).__name__}: {error}",
+                  "traceback": traceback.format_exc()}
+        write_json(cell_dir(out, cell) / "error.json", report)
+        return report
+
+
+def record_data(spec: Spec, out: Path, backend: Backend, log: Callable[[str], None]) -> dict[str, str]:
+    """Records each recipe the cells use once; data name -> error of the ones that failed."""
+    failed = {}
+    used = {c.data.name: c.data for c in spec.cells if c.data.recipe is not None}
+    for name, source in used.items():
+        log(f"data {name}: recording {source.recipe['episodes']} {source.recipe['operator']} episodes of "
+            f"{source.recipe['task']} into {data_dir(out, source)}")
+        try:
+            backend.record(str(data_dir(out, source)), source.recipe)
+        except Exception as error:
+            failed[name] = f"{type(error).__name__}: {error}"
+            log(f"data {name}: failed: {failed[name]}")
+    return failed
+
+
+def run_grid(spec: Spec, out: str | os.PathLike, backend: Backend, jobs: int = 1,
+             log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """Every cell's result (or error), in spec order; finished cells are read, not rerun."""
+    out = Path(out)
+    if jobs < 1:
+        raise ValueError(f"--jobs must be at least 1, got {jobs}")
+    failed_data = record_data(spec, out, backend, log)
+    results: dict[str, dict[str, Any]] = {}
+    todo = []
+    for cell in spec.cells:
+        if (cell_dir(out, cell) / "result.json").exists():
+            results[cell.id] = _read(cell_dir(out, cell) / "result.json")
+        elif cell.data.name in failed_data:
+            results[cell.id] = {"cell": cell.id, "index": cell.index,
+                                "error": f"its data {cell.data.name!r} could not be recorded: "
+                                         f"{failed_data[cell.data.name]}"}
+        else:
+            todo.append(cell)
+    log(f"{len(spec.cells)} cells: {len(results)} done or without data, {len(todo)} to run")
+    threads = max(1, (os.cpu_count() or 1) // jobs) if jobs > 1 else 0
+    if jobs == 1:
+        for cell in todo:
+            results[cell.id] = _guarded(cell, out, backend, threads)
+            _log_cell(results[cell.id], log)
+    else:
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context) as pool:
+            futures = {pool.submit(_guarded, cell, out, backend, threads): cell for cell in todo}
+            try:
+                for future in concurrent.futures.as_completed(futures):
+                    results[futures[future].id] = future.result()
+                    _log_cell(results[futures[future].id], log)
+            except BaseException:
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+    return [results[c.id] for c in spec.cells]
+
+
+def _log_cell(result: dict[str, Any], log: Callable[[str], None]) -> None:
+    if "error" in result:
+        log(f"cell {result['cell']} ([[cell]] {result['index']}) failed: {result['error']}")
+    else:
+        test = result["test"]
+        log(f"cell {result['cell']}: {result['chosen']['checkpoint']}/{result['chosen']['mode']}, test success "
+            f"{test['successes']}/{test['episodes']}")
+
+
+# -- the library calls (the default backend) -------------------------------------------
+
+
+def library_record(out_dir: str, recipe: dict[str, Any]) -> None:
+    from alohakit.record_sim import RecordConfig, record
+    from alohakit.sim.spec import SimSpec
+
+    from alohakit.sim.human_operator import human_episode_len
+
+    height, width = recipe["size"]
+    episode_len = recipe["episode_len"]
+    if episode_len is None and recipe["operator"] == "human":
+        episode_len = human_episode_len(recipe["task"])
+    sim = SimSpec(recipe["task"], cameras=tuple(recipe["cameras"]), height=height, width=width,
+                  render=recipe["render"], episode_len=episode_len)
+    config = RecordConfig(sim, episodes=recipe["episodes"], seed=recipe["seed"], operator=recipe["operator"],
+                          keep_failed=recipe["keep_failed"])
+    record(out_dir, config, progress=False)
+
+
+def library_train(cell: Cell, data: str, run_dir: str, steps: int, resume: bool) -> None:
+    from alohakit.experiment.spec import _typed
+    from alohakit.train_config import TrainConfig
+
+    cfg = TrainConfig(data_dir=data, steps=steps, seed=cell.seed, val_every=cell.val_every or min(500, steps),
+                      device=cell.device)
+    if cell.policy == "act":
+        from alohakit.policies.config import make_config
+        from alohakit.train import train
+
+        train(make_config(cell.preset, **_typed(cell.overrides)), cfg, run_dir, resume=resume)
+        return
+    from alohakit.policies.baselines.configs import make_baseline_config
+    from alohakit.policies.baselines.registry import BYOL_STAGE
+    from alohakit.train_baselines import train_baseline
+
+    policy = make_baseline_config(cell.policy, cell.preset, **_typed(cell.overrides))
+    byol = None
+    if cell.policy in BYOL_STAGE:
+        byol = make_baseline_config("byol", cell.preset, **{"cameras": policy.cameras,
+                                                             "image_size": policy.image_size,
+                                                             **_typed(cell.byol)})
+    train_baseline(cell.policy, policy, cfg, run_dir, resume=resume, byol=byol)
+
+
+def library_evaluate(cell: Cell, run_dir: str, checkpoint: str, mode: str, seed: int, episodes: int, out: str,
+                     episode_len: int | None) -> dict[str, Any]:
+    from alohakit.evaluate_run import run_eval
+
+    temporal_ensemble, query_every = parse_mode(mode)
+    return run_eval(run_dir, task=cell.task, episodes=episodes, seed=seed, checkpoint=checkpoint,
+                    temporal_ensemble=temporal_ensemble, query_every=query_every, videos=0,
+                    workers=cell.eval_workers, out=out, episode_len=episode_len)
+
+
+LIBRARY = Backend(record=library_record, train=library_train, evaluate=library_evaluate)

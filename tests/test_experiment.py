@@ -1,0 +1,242 @@
+"""``alohakit experiment``: the spec and its errors, the grid, resume, aggregation, a crashed
+cell, and one tiny real cell through the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from alohakit.cli import main
+from alohakit.experiment.aggregate import aggregate, groups
+from alohakit.experiment.runner import Backend, run_grid
+from alohakit.experiment.spec import SpecError, load_spec, parse_spec
+from alohakit.metrics import wilson_interval
+
+SPEC = """
+name = "toy"
+[defaults]
+policy = "act"
+preset = "state"
+steps = 10
+seeds = [0, 1]
+val_rollouts = 2
+test_rollouts = 4
+checkpoints = ["best", "last"]
+inference = ["chunked", "te0.01"]
+episode_len = 50
+
+[data.cube]
+task = "transfer_cube"
+episodes = 2
+size = [48, 64]
+
+[[cell]]
+name = "act"
+data = "cube"
+
+[[cell]]
+name = "k"
+data = "cube"
+sweep = {chunk_size = [1, 10, 50]}
+"""
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "spec.toml"
+    path.write_text(text)
+    return path
+
+
+def test_the_grid_is_sweeps_times_seeds(tmp_path):
+    spec = load_spec(write(tmp_path, SPEC))
+    assert len(spec.cells) == 2 + 3 * 2
+    assert [c.id for c in spec.cells[:4]] == ["act__seed0", "act__seed1", "k__chunk_size=1__seed0",
+                                              "k__chunk_size=1__seed1"]
+    k10 = spec.cells[4]
+    assert k10.overrides == {"chunk_size": 10} and k10.point == {"chunk_size": 10} and k10.group == "k__chunk_size=10"
+    assert k10.task == "transfer_cube" and k10.data.recipe["size"] == [48, 64] and k10.index == 2
+    assert k10.checkpoints == ("best", "last") and k10.inference == ("chunked", "te0.01")
+
+
+@pytest.mark.parametrize("change,message", [
+    ('\n[[cell]]\ndata = "cube"\n[[cell]]\ndata = "cube"\npolcy = "act"\n', '[[cell]] 4, key "polcy": unknown key'),
+    ('\n[[cell]]\ndata = "cube"\nset = {chunk_sise = 3}\n', '[[cell]] 3, key "set": unknown ACTConfig fields'),
+    ('\n[[cell]]\ndata = "cube"\nsteps = 3\nminutes = 5\n', '[[cell]] 3, key "minutes": give the budget as steps or'),
+    ('\n[[cell]]\ndata = "cube"\nsteps = 0\n', '[[cell]] 3, key "steps": must be an integer >= 1'),
+    ('\n[[cell]]\nname = "x"\n', '[[cell]] 3, key "data": the cell has no data'),
+    ('\n[[cell]]\ndata = "nowhere"\n', '[[cell]] 3, key "data": \'nowhere\' is neither'),
+    ('\n[[cell]]\ndata = "cube"\ntask = "insertion"\n', '[[cell]] 3, key "task": insertion but data'),
+    ('\n[[cell]]\ndata = "cube"\npolicy = "bet"\npreset = "cpu"\n', '[[cell]] 3, key "inference": bet predicts'),
+    ('\n[[cell]]\ndata = "cube"\npolicy = "bet"\n', '[[cell]] 3, key "preset": bet has the presets cpu, paper'),
+    ('\n[data.h]\ntask = "insertion"\noperator = "robot"\n', '[data.h], key "operator": must be one of'),
+    ('\n[[cell]]\nname = "act"\ndata = "cube"\n', "appear twice"),
+])
+def test_bad_specs_name_the_table_and_key(tmp_path, change, message):
+    with pytest.raises(SpecError) as error:
+        load_spec(write(tmp_path, SPEC + change))
+    assert message in str(error.value) and str(tmp_path / "spec.toml") in str(error.value)
+
+
+def test_impossible_budget_and_unknown_top_key():
+    with pytest.raises(SpecError, match=r'\[\[cell\]\] 1, key "steps": the cell has no training budget'):
+        parse_spec({"data": {"d": {"task": "insertion"}}, "cell": [{"data": "d"}]})
+    with pytest.raises(SpecError, match='key "cels": unknown top-level key'):
+        parse_spec({"cels": []})
+    with pytest.raises(SpecError, match=r'\[\[cell\]\] 1, key "minutes": must be a number of minutes > 0'):
+        parse_spec({"data": {"d": {"task": "insertion"}}, "cell": [{"data": "d", "minutes": -1}]})
+
+
+# -- a fake backend: fast, records its calls in files (picklable module functions) --------
+
+def _log(folder: str, entry: dict) -> None:
+    with open(Path(folder) / "calls.jsonl", "a") as f:
+        f.write(json.dumps(entry) + "\n")
+
+
+def fake_record(out_dir, recipe):
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    _log(Path(out_dir).parents[0], {"record": recipe["task"]})
+
+
+def fake_train(cell, data, run_dir, steps, resume):
+    out = Path(run_dir).parents[2]
+    _log(out, {"train": cell.id, "resume": resume, "steps": steps})
+    if cell.overrides.get("chunk_size") == 1:
+        raise RuntimeError("the fake diverged")
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    if (out / "interrupt").exists() and not resume:
+        (out / "interrupt").unlink()
+        (Path(run_dir) / "train_state.pt").write_text("")
+        raise KeyboardInterrupt("stopped at step 5; continue with --resume")
+
+
+#: (group seed) -> test successes of 4; validation: te wins for seed 1 only.
+FAKE_SUCCESS = {("act", 0): 4, ("act", 1): 2, ("k__chunk_size=10", 0): 1, ("k__chunk_size=10", 1): 3,
+                ("k__chunk_size=50", 0): 0, ("k__chunk_size=50", 1): 4,
+                ("k", 0): 1, ("k", 1): 1}
+
+
+def fake_evaluate(cell, run_dir, checkpoint, mode, seed, episodes, out, episode_len):
+    _log(Path(run_dir).parents[2], {"eval": cell.id, "checkpoint": checkpoint, "mode": mode, "seed": seed})
+    if seed < 500_000:  # validation
+        k = int(mode == "te0.01" and cell.seed == 1) + int(checkpoint == "last")
+    else:
+        k = FAKE_SUCCESS[(cell.group, cell.seed)]
+    results = {"episodes": episodes, "successes": k, "success_rate": k / episodes, "mean_return": float(k),
+               "success_ci95": list(wilson_interval(k, episodes)), "latency_ms": {"mean": 1.0},
+               "stages": {"Touched": min(1.0, (k + 1) / episodes), "Lifted": k / episodes, "Transfer": k / episodes}}
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text(json.dumps(results))
+    return results
+
+
+FAKE = Backend(record=fake_record, train=fake_train, evaluate=fake_evaluate)
+
+
+def calls(out: Path) -> list[dict]:
+    path = out / "calls.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def test_crash_is_reported_others_complete_and_a_rerun_skips_finished_cells(tmp_path):
+    spec = load_spec(write(tmp_path, SPEC))
+    out = tmp_path / "out"
+    results = run_grid(spec, out, FAKE, log=lambda line: None)
+    failed = [r for r in results if "error" in r]
+    assert [r["cell"] for r in failed] == ["k__chunk_size=1__seed0", "k__chunk_size=1__seed1"]
+    assert "RuntimeError: the fake diverged" in failed[0]["error"]
+    assert (out / "cells" / "k__chunk_size=1__seed0" / "error.json").exists()
+    done = [r for r in results if "error" not in r]
+    assert len(done) == 6 and all((out / "cells" / r["cell"] / "result.json").exists() for r in done)
+    # validation chose: last checkpoint always, te only for seed 1; the test seeds are apart
+    assert {(r["seed"], r["chosen"]["checkpoint"], r["chosen"]["mode"]) for r in done} == {
+        (0, "last", "chunked"), (1, "last", "te0.01")}
+    evals = [c for c in calls(out) if "eval" in c]
+    assert len(evals) == 6 * (4 + 1) and {c["seed"] for c in evals} == {100_000, 600_000}
+
+    first = len(calls(out))
+    run_grid(spec, out, FAKE, log=lambda line: None)
+    again = calls(out)[first:]
+    # only the crashed cells are retried; the finished ones are neither trained nor evaluated
+    assert {c.get("train") for c in again if "train" in c} == {"k__chunk_size=1__seed0", "k__chunk_size=1__seed1"}
+    assert not [c for c in again if "eval" in c]
+
+
+def test_an_interrupted_cell_resumes_its_training(tmp_path):
+    spec = load_spec(write(tmp_path, SPEC.replace('sweep = {chunk_size = [1, 10, 50]}', '')))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "interrupt").write_text("")
+    with pytest.raises(KeyboardInterrupt):
+        run_grid(spec, out, FAKE, log=lambda line: None)
+    assert not list(out.glob("cells/*/result.json"))
+    run_grid(spec, out, FAKE, log=lambda line: None)
+    trains = [c for c in calls(out) if "train" in c]
+    assert [(c["train"], c["resume"]) for c in trains] == [
+        ("act__seed0", False), ("act__seed0", True), ("act__seed1", False), ("k__seed0", False), ("k__seed1", False)]
+    assert len(list(out.glob("cells/*/result.json"))) == 4
+
+
+def test_aggregate_matches_hand_computed_figures(tmp_path):
+    spec = load_spec(write(tmp_path, SPEC))
+    out = tmp_path / "out"
+    summary = aggregate("toy", run_grid(spec, out, FAKE, log=lambda line: None), out)
+    by = {g["group"]: g for g in summary["groups"]}
+    # act: seeds 4/4 and 2/4 -> 100 % and 50 %: mean 75, sample std sqrt(((25)^2 + (25)^2) / 1) = 35.36
+    mean, std = by["act"]["success"]
+    assert mean == pytest.approx(75) and std == pytest.approx(math.sqrt(2 * 25 ** 2))
+    assert by["act"]["stages"]["Touched"]["mean"] == pytest.approx((100 + 75) / 2)
+    # k=50: 0/4 and 4/4: Wilson 95 % of 0/4 is [0, 0.4899]
+    seeds = by["k__chunk_size=50"]["seeds"]
+    assert seeds[0]["ci95"][0] == 0 and seeds[0]["ci95"][1] == pytest.approx(0.48990, abs=1e-4)
+    assert seeds[1]["ci95"][1] == 1 and seeds[1]["ci95"][0] == pytest.approx(0.51010, abs=1e-4)
+    table = (out / "results.md").read_text()
+    assert "| ACT | 88 ± 18 | 75 ± 35 | 75 ± 35 |" in table
+    assert "| ACT (chunk_size=10) | 75 ± 35 | 50 ± 35 | 50 ± 35 |" in table
+    assert "| ACT | transfer_cube | cube | 1 | 2/4 | 15–85 % | last/te0.01 |" in table
+    assert "k__chunk_size=1__seed0 ([[cell]] 2): RuntimeError: the fake diverged" in table
+    assert json.loads((out / "results.json").read_text())["groups"][0]["success"] == [75, pytest.approx(std)]
+    assert [Path(p).name for p in summary["plots"]] == ["sweep_chunk_size.png"]
+    assert (out / "plots" / "sweep_chunk_size.png").stat().st_size > 1000
+
+
+def test_cli_check_and_bad_spec(tmp_path, capsys):
+    path = write(tmp_path, SPEC)
+    assert main(["experiment", str(path), "--check"]) == 0
+    assert "8 cells" in capsys.readouterr().out
+    bad = write(tmp_path, SPEC + '\n[[cell]]\ndata = "cube"\npolcy = "act"\n')
+    assert main(["experiment", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert 'alohakit experiment: error: ' in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_one_tiny_real_cell_through_the_cli(tmp_path, capsys, one_torch_thread):
+    spec = write(tmp_path, """
+name = "tiny"
+[data.cube]
+task = "transfer_cube"
+episodes = 2
+size = [48, 64]
+episode_len = 30
+keep_failed = true
+[[cell]]
+data = "cube"
+preset = "state"
+set = {chunk_size = 10}
+steps = 2
+val_rollouts = 1
+test_rollouts = 1
+inference = ["chunked"]
+""")
+    out = tmp_path / "out"
+    assert main(["experiment", str(spec), "--out", str(out)]) == 0
+    result = json.loads((out / "cells" / "act-transfer_cube-cube__seed0" / "result.json").read_text())
+    assert result["test"]["episodes"] == 1 and result["episode_len"] == 30 and result["chosen"] == {"checkpoint": "best", "mode": "chunked"}
+    assert len(list((out / "data" / "cube").glob("episode_*.hdf5"))) == 2
+    assert "| ACT |" in (out / "results.md").read_text()
+    capsys.readouterr()
+    assert main(["experiment", str(spec), "--out", str(out)]) == 0  # finished: nothing rerun
+    assert "1 cells: 1 done" in capsys.readouterr().out
