@@ -36,6 +36,7 @@ from alohakit import __version__
 from alohakit.data.episode import Episode
 from alohakit.data.hdf5 import COMPRESSIONS, DEFAULT_COMPRESSION, write_episode
 from alohakit.data.recorded import MANIFEST, recording_attrs
+from alohakit.sim.human_operator import OPERATORS
 from alohakit.sim.spec import FieldError, SimSpec
 
 logger = logging.getLogger(__name__)
@@ -59,6 +60,8 @@ class RecordConfig:
         compression: HDF5 filter for the images ("none", "lzf", "gzip").
         max_attempts: give up after this many attempts in one run (None: 4 per episode
             still needed, plus 10), so a broken setup cannot loop forever.
+        operator: "scripted" (the paper's scripted policy) or "human" (the stochastic
+            operator model, ``alohakit.sim.human_operator``, drawn per seed).
 
     Raises:
         FieldError: (a ValueError) naming the field, which record-sim's options share.
@@ -70,8 +73,11 @@ class RecordConfig:
     keep_failed: bool = False
     compression: str = DEFAULT_COMPRESSION
     max_attempts: int | None = None
+    operator: str = "scripted"
 
     def __post_init__(self) -> None:
+        if self.operator not in OPERATORS:
+            raise FieldError("operator", f"must be one of {', '.join(OPERATORS)}, got {self.operator!r}")
         if not isinstance(self.sim, SimSpec):
             raise FieldError("sim", f"must be a SimSpec, e.g. SimSpec('transfer_cube'), got {self.sim!r}")
         if not self.sim.cameras:
@@ -93,21 +99,25 @@ class RecordConfig:
             "keep_failed": self.keep_failed,
             "compression": self.compression,
             "episode_len": sim["episode_len"],
+            # only when not scripted, so that the first manifests (scripted) still resume
+            **({"operator": self.operator} if self.operator != "scripted" else {}),
         }
 
 
-def scripted_producer(seed: int, *, spec: SimSpec) -> tuple[Episode, dict[str, Any]]:
-    """The paper's pipeline (Section 5): mocap rollout of the scripted policy, then the
-    joint-space replay of its trajectory, which is what gets recorded (as tonyzhaozh/act
-    ``record_sim_episodes.py`` does)."""
+def scripted_producer(seed: int, *, spec: SimSpec, operator: str = "scripted") -> tuple[Episode, dict[str, Any]]:
+    """The paper's pipeline (Section 5): mocap rollout of the scripted policy (or of the
+    human operator model), then the joint-space replay of its trajectory, which is what
+    gets recorded (as tonyzhaozh/act ``record_sim_episodes.py`` does)."""
     from alohakit.scripted import scripted_episode  # imports MuJoCo: only in the workers
 
-    return scripted_episode(spec, seed)
+    if operator == "scripted":
+        return scripted_episode(spec, seed)
+    return scripted_episode(spec, seed, operator)
 
 
-def default_producer(spec: SimSpec) -> Producer:
+def default_producer(spec: SimSpec, operator: str = "scripted") -> Producer:
     """``scripted_producer`` bound to ``spec`` (picklable, for spawned workers)."""
-    return functools.partial(scripted_producer, spec=spec)
+    return functools.partial(scripted_producer, spec=spec, operator=operator)
 
 
 @dataclass(frozen=True)
@@ -174,7 +184,7 @@ def record(
         return manifest
     first = config.seed + manifest["attempts"]
     budget = 4 * needed + 10 if config.max_attempts is None else config.max_attempts
-    attempt = functools.partial(_attempt, produce or default_producer(config.sim), out_dir=str(out),
+    attempt = functools.partial(_attempt, produce or default_producer(config.sim, config.operator), out_dir=str(out),
                                 task=config.sim.task, keep_failed=config.keep_failed,
                                 recording=recording_attrs(config.sim.to_dict()),
                                 compression=config.compression)

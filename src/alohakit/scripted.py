@@ -15,6 +15,7 @@ import numpy as np
 from alohakit.data.episode import Episode, EpisodeBuilder
 from alohakit.robot import FPS, GRIPPER_INDICES
 from alohakit.sim import SimSpec, make_env, task_info
+from alohakit.sim.human_operator import OPERATORS, HumanOperator
 from alohakit.sim.waypoints import interpolate
 
 
@@ -39,8 +40,10 @@ class ScriptedPolicy:
 # ------------------------------------------------------------------------------ episodes
 
 
-def mocap_rollout(spec: SimSpec, seed: int) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Runs the scripted policy of ``spec.task`` in the mocap env (physics only, no camera).
+def mocap_rollout(spec: SimSpec, seed: int, operator: str = "scripted") -> tuple[np.ndarray, np.ndarray, dict]:
+    """Runs the scripted policy of ``spec.task`` in the mocap env (physics only, no camera);
+    ``operator="human"``: the stochastic operator model drawn from ``seed``
+    (``alohakit.sim.human_operator.HumanOperator``) instead.
 
     Returns:
         object_pose: (S,) env_state at t = 0 (drawn from ``seed``).
@@ -55,7 +58,12 @@ def mocap_rollout(spec: SimSpec, seed: int) -> tuple[np.ndarray, np.ndarray, dic
     try:
         obs, info = env.reset(seed=seed)
         object_pose = obs["env_state"].copy()
-        policy = ScriptedPolicy(spec.task, object_pose, env.mocap_pose())
+        if operator == "scripted":
+            policy = ScriptedPolicy(spec.task, object_pose, env.mocap_pose())
+        elif operator == "human":
+            policy = HumanOperator(spec.task, object_pose, env.mocap_pose(), seed, spec.episode_len)
+        else:
+            raise ValueError(f"unknown operator {operator!r}; valid: {', '.join(OPERATORS)}")
         joint_traj = np.empty((spec.episode_len, 14))
         for t in range(spec.episode_len):
             action = policy.action(t)
@@ -67,8 +75,9 @@ def mocap_rollout(spec: SimSpec, seed: int) -> tuple[np.ndarray, np.ndarray, dic
     return object_pose, joint_traj, info
 
 
-def scripted_episode(spec: SimSpec, seed: int) -> tuple[Episode, dict]:
-    """One scripted demonstration: mocap rollout, then its joint-space replay, recorded.
+def scripted_episode(spec: SimSpec, seed: int, operator: str = "scripted") -> tuple[Episode, dict]:
+    """One scripted demonstration (or, ``operator="human"``, one of the stochastic operator
+    model): mocap rollout, then its joint-space replay, recorded.
 
     Returns:
         The replay as an Episode (in ``alohakit.data.episode``'s step alignment), and a dict
@@ -76,7 +85,7 @@ def scripted_episode(spec: SimSpec, seed: int) -> tuple[Episode, dict]:
         for a transfer means the left gripper still holds the cube in the air) of the
         replay and ``mocap_success``, ``mocap_max_reward`` of the rollout.
     """
-    object_pose, joint_traj, mocap_info = mocap_rollout(spec, seed)
+    object_pose, joint_traj, mocap_info = mocap_rollout(spec, seed, operator)
     env = make_env(spec, control="joint")
     builder = EpisodeBuilder(sim=True)
     try:
@@ -93,6 +102,9 @@ def scripted_episode(spec: SimSpec, seed: int) -> tuple[Episode, dict]:
         "mocap_success": bool(mocap_info["is_success"]),
         "mocap_max_reward": int(mocap_info["max_reward"]),
     }
-    episode = builder.build({"task": spec.task, "seed": int(seed), "max_reward": result["max_reward"],
-                             "success": result["success"], "fps": FPS})
+    attrs = {"task": spec.task, "seed": int(seed), "max_reward": result["max_reward"],
+             "success": result["success"], "fps": FPS}
+    if operator != "scripted":  # scripted files stay as they were
+        attrs["operator"] = operator
+    episode = builder.build(attrs)
     return episode, result

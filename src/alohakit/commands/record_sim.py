@@ -7,6 +7,7 @@ import os
 
 from alohakit.data.hdf5 import COMPRESSIONS, DEFAULT_COMPRESSION
 from alohakit.record_sim import RecordConfig, record
+from alohakit.sim.human_operator import OPERATORS, human_episode_len
 from alohakit.sim.render import RENDER_MODES
 from alohakit.sim.spec import SIM_CAMERAS, FieldError, SimSpec
 from alohakit.sim.suite import TASK_NAMES
@@ -40,6 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-attempts", type=int, default=None,
                         help="give up after this many attempts in this run (default: 4 per missing "
                              "episode, plus 10)")
+    parser.add_argument("--operator", choices=OPERATORS, default="scripted",
+                        help="scripted: the paper's scripted policy (default); human: the stochastic operator "
+                             "model (per episode its own path, pace, pauses, grasp point and hand-over or "
+                             "insertion mode, tremor; episodes as long as the paper's human data: transfer "
+                             "400, insertion 500 steps unless --episode-len)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -47,12 +53,16 @@ def config_from_args(args: argparse.Namespace) -> RecordConfig:
     """The recording the options ask for; ValueError naming the option that is wrong. Runs
     before anything is created, so a bad option leaves no folder behind."""
     try:
+        episode_len = args.episode_len
+        if episode_len is None and args.operator == "human":
+            episode_len = human_episode_len(args.task)
         spec = SimSpec(args.task, cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
-                       height=args.height, width=args.width, render=args.render, episode_len=args.episode_len)
+                       height=args.height, width=args.width, render=args.render, episode_len=episode_len)
         if args.workers < 1:
             raise FieldError("workers", f"must be at least 1, got {args.workers}")
         return RecordConfig(spec, episodes=args.episodes, seed=args.seed, keep_failed=args.keep_failed,
-                            compression=args.compression, max_attempts=args.max_attempts)
+                            compression=args.compression, max_attempts=args.max_attempts,
+                            operator=args.operator)
     except FieldError as error:  # the fields are the options' names
         raise error.renamed("--" + error.field.replace("_", "-")) from None
 
