@@ -305,3 +305,62 @@ def test_eval_overlap_runs_the_model_in_the_background_at_the_robot_rate(tiny_ru
     assert "overlapped inference: loop" in capsys.readouterr().out
     assert main(["eval", "--run", str(tiny_run), "--overlap", "--query-every", "2"]) != 0
     assert "drop --query-every" in capsys.readouterr().err
+
+
+def test_act_policy_tells_which_steps_queried_the_model(tiny_run):
+    from alohakit.train import load_policy
+
+    policy = load_policy(tiny_run, "last", query_every=3)
+    obs = {"qpos": np.zeros(14), "env_state": np.zeros(7), "images": {}}
+    policy.reset()
+    for _ in range(7):
+        policy.select_action(obs)
+    assert policy.queried == [True, False, False, True, False, False, True]
+    assert len(policy.query_latencies_s) == 3 and len(policy.latencies_s) == 7
+
+
+def test_results_say_which_seed_set_what_was_chosen_on_what_and_time_queries_apart(tiny_run, tmp_path):
+    from alohakit.evaluate_run import format_summary, run_eval
+    from alohakit.protocol import check_seed_set
+    from alohakit.train_config import VALIDATION_ROLLOUT_SEED
+
+    res = run_eval(tiny_run, episodes=1, videos=0, query_every=5, seed_set="validation", out=tmp_path / "v.json")
+    settings = res["settings"]
+    assert settings["seed_set"] == "validation" and settings["seeds"] == [VALIDATION_ROLLOUT_SEED] * 2
+    assert settings["selection"]["checkpoint"]["chosen_by"] == "validation loss (posterior z)"
+    assert settings["selection"]["mode"]["chosen_by"] == "given by the caller"
+    timing = res["timing"]
+    assert timing["workers"] == 1 and timing["control_budget_ms"] == pytest.approx(20.0)
+    assert timing["per_query_ms"]["count"] == EPISODE_LEN // 5 and timing["per_step_ms"]["count"] == EPISODE_LEN
+    assert timing["per_query_ms"]["p50"] >= timing["per_step_ms"]["p50"]  # most steps only read the chunk
+    assert "per model query (12)" in format_summary(res)
+    with pytest.raises(ValueError, match="validation rollouts the run chose its checkpoint on"):
+        check_seed_set([VALIDATION_ROLLOUT_SEED + 3], "test", range(VALIDATION_ROLLOUT_SEED, VALIDATION_ROLLOUT_SEED + 5))
+
+
+def test_success_during_training_selects_the_checkpoint(tiny_run, tmp_path):
+    import json as json_module
+
+    from alohakit.evaluate_run import run_eval
+    from alohakit.policies.config import make_config
+    from alohakit.protocol import success_probe
+    from alohakit.train import TrainConfig, train
+
+    run = tmp_path / "run"
+    policy = make_config("state", d_model=32, dim_feedforward=64, n_heads=2, enc_layers=1, dec_layers=1,
+                         vae_enc_layers=1, chunk_size=10, batch_size=4)
+    cfg = TrainConfig(data_dir=str(tiny_run.parent / "data"), steps=2, val_every=1, val_fraction=0.5, device="cpu",
+                      precision="fp32", eval_every=1, eval_episodes=2, select="success")
+    with pytest.raises(ValueError, match="needs a probe"):
+        train(policy, cfg, run)
+    result = train(policy, cfg, run, probe=success_probe(run, cfg.eval_episodes))
+    assert [row[0] for row in result.history["success"]] == [1, 2]
+    assert result.best_success == max(row[1] for row in result.history["success"])
+    assert (run / "success.png").is_file() and (run / "best.safetensors").is_file()
+    assert "validation success: best" in result.summary()
+    res = run_eval(run, episodes=1, videos=0, timing=False, out=tmp_path / "t.json")
+    chosen = res["settings"]["selection"]["checkpoint"]
+    assert chosen["chosen_by"] == "validation success" and "200000..200001" in chosen["on"]
+    assert json_module.loads((run / "config.json").read_text())["train"]["select"] == "success"
+    with pytest.raises(ValueError, match="validation rollouts the run chose its checkpoint on"):
+        run_eval(run, episodes=1, videos=0, seed=200_001)

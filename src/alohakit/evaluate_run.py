@@ -12,16 +12,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from alohakit.data.recorded import RecordedSetting, recorded_setting
-from alohakit.evaluate import DEFAULT_EVAL_SEED, RigSpec, evaluate, rollout_seeds
+from alohakit.evaluate import RigSpec, evaluate
 from alohakit.metrics import Rollout
 from alohakit.policies.baselines.registry import check_inference_mode
+from alohakit.protocol import plan_rollouts, recorded, time_policy, validation_rollout_seeds
 from alohakit.sim.spec import SimSpec
 
 #: Camera size of the videos of a policy that reads no camera.
 DEFAULT_VIDEO_SIZE = (240, 320)
-#: Rollout length when neither the option nor the training episodes give one (the paper's).
-DEFAULT_EPISODE_LEN = 400
 
 
 def mode_name(temporal_ensemble: float | None, query_every: int | None, overlap: bool = False) -> str:
@@ -62,46 +60,11 @@ def _policy_factory(run, run_dir, checkpoint, temporal_ensemble, query_every, de
                              precision)
 
 
-def recorded(run) -> RecordedSetting:
-    """How a run's training episodes (a `RunInfo`) were recorded, as far as the data folder
-    still says (alohakit.data.recorded): task, cameras, image size (of the policy's first
-    camera), render mode, episode length, and the seeds of all its episodes."""
-    from alohakit.data.hdf5 import EpisodeFile
-
-    data = run.data
-    seeds = [s for key in ("train_seeds", "val_seeds") for s in (data.get(key) or []) if s is not None]
-    episodes = [*(data.get("train_episodes") or []), *(data.get("val_episodes") or [])]
-    first = Path(data.get("dir", "")) / episodes[0] if episodes else None
-    if data.get("format") == "lerobot" and first is not None and first.parent.is_dir():
-        from alohakit.data.lerobot import open_episodes
-
-        reader = next((r for r in open_episodes(first.parent) if r.name == episodes[0]), None)
-    else:
-        reader = EpisodeFile(first) if first is not None and first.is_file() else None
-    camera = run.config.cameras[0] if run.config.cameras else None
-    return recorded_setting(reader, first.parent if first is not None else Path("."), camera, seeds)
-
-
 def training_data(run) -> tuple[str | None, tuple[int, int] | None, list[int]]:
     """Task, recorded image size (of the policy's first camera) and seeds of a run's
     episodes (`recorded` has the rest)."""
     setting = recorded(run)
     return setting.task, setting.image_size if run.config.cameras else None, setting.seeds
-
-
-def inherit_setting(run_dir, setting: RecordedSetting, episode_len: int | None, render: str | None,
-                    rig: str | None) -> tuple[int, str]:
-    """The rollouts' episode length and render mode: the training episodes' unless given. A
-    given one that differs from what the episodes record is refused, naming both and the fix
-    (an episode's own length, e.g. a real recording's, is only a default)."""
-    for option, given, data in (("--episode-len", episode_len, setting.episode_len),
-                                ("--render", render, None if rig else setting.render)):
-        source = setting.source.get(option[2:].replace("-", "_"))
-        if given is not None and data is not None and given != data and source != "length":
-            raise ValueError(f"{option} {given} but {run_dir} was trained on episodes recorded with {option} {data} "
-                             f"(their {source}); drop {option} to evaluate as the data was recorded, or train "
-                             f"on episodes recorded with {option} {given}")
-    return (episode_len or setting.episode_len or DEFAULT_EPISODE_LEN), (render or setting.render or "fast")
 
 
 def _pick_task(run_dir, task: str | None, data_task: str | None, rig: str | None) -> str:
@@ -128,23 +91,14 @@ def _env_spec(act, task: str, image_size: tuple[int, int], video_size: tuple[int
 def run_eval(
     run_dir: str | os.PathLike,
     *,
-    task: str | None = None,
-    episodes: int = 50,
-    seed: int = DEFAULT_EVAL_SEED,
-    checkpoint: str = "best",
-    temporal_ensemble: float | None = None,
-    query_every: int | None = None,
-    videos: int = 1,
-    video_size: tuple[int, int] = DEFAULT_VIDEO_SIZE,
-    workers: int = 1,
-    out: str | os.PathLike | None = None,
-    episode_len: int | None = None,
-    render: str | None = None,
-    device: str = "cpu",
-    precision: str = "fp32",
+    task: str | None = None, episodes: int = 50, seed: int | None = None,
+    seed_set: str = "test", timing: bool = True, mode_selection: dict[str, Any] | None = None,
+    checkpoint: str = "best", temporal_ensemble: float | None = None, query_every: int | None = None,
+    videos: int = 1, video_size: tuple[int, int] = DEFAULT_VIDEO_SIZE, workers: int = 1,
+    out: str | os.PathLike | None = None, episode_len: int | None = None, render: str | None = None,
+    device: str = "cpu", precision: str = "fp32",
     rig: str | None = None,
-    progress: Callable[[Rollout], None] | None = None,
-    judge: Callable[[Rollout], bool] | None = None,
+    progress: Callable[[Rollout], None] | None = None, judge: Callable[[Rollout], bool] | None = None,
     overlap: bool = False, overlap_delay: int | None = None,
 ) -> dict[str, Any]:
     """Evaluate a run and write the results JSON (default RUN/eval_<checkpoint>_<mode>.json,
@@ -153,22 +107,19 @@ def run_eval(
     ``progress`` and ``judge`` are those of `alohakit.evaluate.evaluate`; on the robot
     (``rig``), ``judge`` gives the operator's verdict.
 
-    Returns:
-        The results dict (with ``results_path`` added).
-
-    Raises:
-        ValueError: not a run, a task other than the run's, seeds of its training data.
+    ``seed_set`` "test" (seeds from 100_000, what is reported) or "validation" (from 200_000, to
+    choose on; `mode_selection` records such a choice); ``timing`` adds a deployment timing
+    rollout (alohakit.protocol.time_policy). Returns the results dict (with ``results_path``).
+    Raises ValueError: not a run, a task or setting other than the run's data, another set's seeds.
     """
     from alohakit import metrics
     from alohakit.checkpoint import eval_results_name, load_run
 
     run = load_run(run_dir)
     check_inference_mode(run.name, temporal_ensemble, query_every)  # before any worker starts
-    setting = recorded(run)  # cameras, size, render mode and length come from the training episodes
-    data_task, data_size, training_seeds = setting.task, setting.image_size, setting.seeds
-    episode_len, render = inherit_setting(run_dir, setting, episode_len, render, rig)
-    task = _pick_task(run_dir, task, data_task, rig)
-    seeds = rollout_seeds(seed, episodes, training_seeds)
+    # size, render mode and length from the training episodes; seeds of the seed set
+    setting, episode_len, render, seeds = plan_rollouts(run, run_dir, episode_len, render, rig, seed, seed_set, episodes)
+    task, data_size = _pick_task(run_dir, task, setting.task, rig), setting.image_size
     spec = _env_spec(run.config, task, data_size or run.config.image_size, video_size, episode_len, rig)
     spec = dataclasses.replace(spec, render=render) if isinstance(spec, SimSpec) else spec
     cams, (height, width) = spec.cameras, (spec.height, spec.width)
@@ -186,10 +137,31 @@ def run_eval(
         "render": render if isinstance(spec, SimSpec) else None, "recorded_setting_from": setting.source,
         "device": device, "precision": precision, "rig": rig, "overlap": overlap, "overlap_delay": overlap_delay,
     }
+    settings.update(seed_set=seed_set, selection=_selection(run, checkpoint, mode_selection))
     results = metrics.results_dict(task, rollouts, settings)
+    if timing and rig is None:  # the robot's rollouts ran as deployed already
+        results["timing"] = time_policy(factory, spec, seeds[0])
     metrics.write_results(out, results)
     results["results_path"] = str(out)
     return results
+
+
+def _selection(run, checkpoint: str, mode_selection: dict[str, Any] | None) -> dict[str, Any]:
+    """What was chosen on which seed set: the checkpoint (by the run's --select) and the
+    inference mode (`mode_selection` from the caller, else given, not chosen)."""
+    select = run.train.get("select", "loss")
+    if checkpoint == "last":
+        chosen = {"checkpoint": "last", "chosen_by": "the last training step", "on": None}
+    elif select == "success":
+        seeds = validation_rollout_seeds(run.train)
+        chosen = {"checkpoint": "best", "chosen_by": "validation success",
+                  "on": f"validation rollouts, seeds {seeds[0]}..{seeds[-1]}"}
+    elif run.data.get("val_episodes"):
+        chosen = {"checkpoint": "best", "chosen_by": "validation loss (posterior z)",
+                  "on": f"validation episodes {run.data['val_episodes']}"}
+    else:
+        chosen = {"checkpoint": "best", "chosen_by": "the last training step (no validation episodes)", "on": None}
+    return {"checkpoint": chosen, "mode": mode_selection or {"chosen_by": "given by the caller", "on": None}}
 
 
 def format_summary(results: dict[str, Any]) -> str:
@@ -204,6 +176,7 @@ def format_summary(results: dict[str, Any]) -> str:
         f"stages: {stages}; mean return {results['mean_return']:.1f}",
         f"policy latency per step: mean {lat['mean']:.2f} ms, p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms",
     ]
+    lines += _timing_lines(results.get("timing"))
     lines += _overlap_lines(results)
     lines += [f"video: {v}" for v in results["videos"]]
     lines.append(f"results: {results['results_path']}")
@@ -221,6 +194,19 @@ def _overlap_lines(results: dict[str, Any]) -> list[str]:
             f"{max(s['p99_period_ms'] for s in stats):.1f} ms at worst; model {model_p99:.0f} ms p99; of {steps} steps "
             f"{sum(s['late'] for s in stats)} from an older chunk than planned, "
             f"{sum(s['missed'] for s in stats)} misses, {sum(s['startup'] for s in stats)} startup"]
+
+
+def _timing_lines(timing: dict[str, Any] | None) -> list[str]:
+    """The deployment timing (one worker, all threads) beside the control budget."""
+    if not timing:
+        return []
+    step, query = timing["per_step_ms"], timing["per_query_ms"]
+    text = (f"deployment timing (1 worker, {timing['threads']} threads, budget {timing['control_budget_ms']:.0f} ms "
+            f"per step): per step mean {step['mean']:.2f} / p50 {step['p50']:.2f} / p99 {step['p99']:.2f} ms")
+    if query is not None:
+        text += (f"; per model query ({query['count']}) mean {query['mean']:.2f} / p50 {query['p50']:.2f} / "
+                 f"p99 {query['p99']:.2f} ms, {timing['queries_over_budget']} over budget")
+    return [text]
 
 
 def rollout_line(number: int, total: int, r: Rollout) -> str:

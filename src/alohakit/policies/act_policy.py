@@ -43,6 +43,10 @@ class ACTPolicy:
     Attributes:
         latencies_s: Wall time in seconds of each `select_action` call since the last
             `reset()` (preprocessing, model when queried, ensembling), for the evaluator.
+        queried: Per `select_action` call since `reset()`, whether it queried the model.
+        query_latencies_s: Wall time of each model query (`predict_chunk`: preprocessing,
+            model, unnormalization) since `reset()`: in chunked mode most steps read the
+            chunk, so the per-step figures hide these.
     """
 
     def __init__(
@@ -81,6 +85,8 @@ class ACTPolicy:
         self.ensembler = None if temporal_ensemble_m is None else TemporalEnsembler(k, cfg.action_dim,
                                                                                    temporal_ensemble_m)
         self.latencies_s: list[float] = []
+        self.queried: list[bool] = []
+        self.query_latencies_s: list[float] = []
         self._chunk: np.ndarray | None = None
         self._t = 0
 
@@ -89,19 +95,25 @@ class ACTPolicy:
         self._chunk = None
         self._t = 0
         self.latencies_s = []
+        self.queried = []
+        self.query_latencies_s = []
         if self.ensembler is not None:
             self.ensembler.reset()
 
     def select_action(self, obs: dict[str, Any]) -> np.ndarray:
         """The (14,) float64 action for the current step (see `Policy.select_action`)."""
         start = time.perf_counter()
+        query = self.ensembler is not None or self._t % self.query_every == 0
+        if query:
+            chunk = self.predict_chunk(obs)
+            self.query_latencies_s.append(time.perf_counter() - start)
         if self.ensembler is not None:
-            action = self.ensembler.update(self.predict_chunk(obs))
+            action = self.ensembler.update(chunk)
         else:
-            offset = self._t % self.query_every
-            if offset == 0:
-                self._chunk = self.predict_chunk(obs)
-            action = self._chunk[offset].copy()
+            if query:
+                self._chunk = chunk
+            action = self._chunk[self._t % self.query_every].copy()
+        self.queried.append(query)
         self._t += 1
         self.latencies_s.append(time.perf_counter() - start)
         return action
