@@ -19,10 +19,11 @@ LAYERS: dict[str, int] = {
     "policies": 2, "hardware": 2, "scripted": 2,
     "metrics": 3, "checkpoint": 3, "plots": 3, "process_group": 3, "train_config": 3,
     "train": 4, "evaluate": 4, "record_sim": 4, "lerobot_policy": 4,
-    "evaluate_run": 5, "train_baselines": 5,
-    "experiment": 6,
-    "commands": 7,
-    "cli": 8, "__main__": 9,
+    "protocol": 5, "train_baselines": 5,
+    "evaluate_run": 6,
+    "experiment": 7,
+    "commands": 8,
+    "cli": 9, "__main__": 10,
 }
 
 
