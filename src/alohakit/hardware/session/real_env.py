@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from alohakit.hardware.arm import open_arms
+from alohakit.hardware.bus_threads import BusThreads
 from alohakit.hardware.cameras import CameraGroup, rig_cameras
 from alohakit.hardware.loop import DeadlineLoop, LoopSummary
 from alohakit.hardware.rig import RigConfig, load_rig
@@ -48,6 +49,7 @@ class RealEnv:
         self.followers, self.camera_group = followers, cameras
         self.current_limit, self.episode_len, self.task_name = current_limit, episode_len, task
         self._on_close = on_close
+        self._threads = BusThreads(len(followers))  # both followers' buses at once
         self._opened = False
         self._ticks = None
         self._loop: DeadlineLoop | None = None
@@ -63,10 +65,7 @@ class RealEnv:
         return None if self._loop is None else self._loop.stats.summary()
 
     def _observe(self) -> dict:
-        qpos, qvel, effort = [], [], []
-        for g in self.followers:
-            p, v, e = g.arm.observe(g.read())
-            qpos.append(p), qvel.append(v), effort.append(e)
+        qpos, qvel, effort = zip(*self._threads.map(lambda g: g.arm.observe(g.read()), self.followers))
         images, _ = self.camera_group.read()
         return {"qpos": np.concatenate(qpos), "qvel": np.concatenate(qvel),
                 "effort": np.concatenate(effort), "images": images, "env_state": np.zeros(0)}
@@ -103,10 +102,12 @@ class RealEnv:
         if self._ticks is None:
             raise RuntimeError("RealEnv.step before reset(); call env.reset() first")
         with stop_safely(self.followers):
+            goals = []
             for k, g in enumerate(self.followers):
                 goal = action[7 * k : 7 * k + 7].copy()
                 goal[6] = g.arm.spec.gripper_joint.unnormalize(goal[6])
-                g.command(goal)
+                goals.append(goal)
+            self._threads.map(lambda gg: gg[0].command(gg[1]), list(zip(self.followers, goals)))
             next(self._ticks)
             obs = self._observe()
         self._t += 1
@@ -120,6 +121,7 @@ class RealEnv:
                 with stop_safely(self.followers):
                     ceremony.closing([], self.followers)
         finally:
+            self._threads.close()
             if self._on_close is not None:
                 self._on_close()
                 self._on_close = None

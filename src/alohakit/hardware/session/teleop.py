@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from alohakit.hardware.bus_threads import BusThreads
 from alohakit.hardware.loop import DeadlineLoop, LoopSummary
 from alohakit.hardware.rig import ArmSpec
 from alohakit.hardware.safety import ClampCounts, GuardedArm
@@ -67,18 +68,21 @@ class Teleop:
         if len(leaders) != len(followers):
             raise ValueError(f"teleop pairs leaders with followers; got {len(leaders)} and {len(followers)}")
         self.leaders, self.followers = leaders, followers
+        self._threads = BusThreads(len(leaders) + len(followers))  # the four buses side by side
         for f in followers:  # report the clamps of this session, not of the ceremony
             f.clamp.counts = ClampCounts()
 
     def step(self) -> TeleopSample:
-        """One cycle: read followers, read leaders, command followers."""
-        qpos, qvel, effort, action, sent = [], [], [], [], []
-        for leader, follower in zip(self.leaders, self.followers):
-            p, v, e = follower.arm.observe(follower.read())
-            lead = leader.arm.read_positions()
-            qpos.append(p), qvel.append(v), effort.append(e)
-            action.append(leader_action(leader.arm.spec, lead))
-            sent.append(follower.command(follower_goal(leader.arm.spec, follower.arm.spec, lead)))
+        """One cycle: read followers and leaders (all buses at once), command followers (both
+        at once)."""
+        n = len(self.followers)
+        reads = self._threads.map(lambda read: read(), [*(f.read for f in self.followers),
+                                                         *(g.arm.read_positions for g in self.leaders)])
+        leads = reads[n:]
+        goals = [follower_goal(g.arm.spec, f.arm.spec, lead) for g, f, lead in zip(self.leaders, self.followers, leads)]
+        sent = self._threads.map(lambda fg: fg[0].command(fg[1]), list(zip(self.followers, goals)))
+        qpos, qvel, effort = zip(*(f.arm.observe(state) for f, state in zip(self.followers, reads[:n])))
+        action = [leader_action(g.arm.spec, lead) for g, lead in zip(self.leaders, leads)]
         return TeleopSample(*(np.concatenate(x) for x in (qpos, qvel, effort, action, sent)))
 
     def clamp_report(self) -> str:
