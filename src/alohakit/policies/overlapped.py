@@ -27,6 +27,7 @@ the control period): `OverlapStats` has the rate, the p99 period and the counts.
 from __future__ import annotations
 
 import math
+import os
 import queue
 import threading
 import time
@@ -99,6 +100,9 @@ class OverlappedPolicy:
         delay_steps: planned steps from an observation to the first use of its chunk
             (>= 1); None: the steps the rollout's first chunk took.
         ramp_steps: soft-start length (0: jump to the policy's first action).
+        niceness: added to the worker thread's nice value (Linux: per thread, inherited by
+            the OpenMP threads torch starts from it), so the control loop, the bus and the
+            camera threads preempt the model on a machine with few cores; 0 leaves it.
 
     Attributes:
         records: the rollout's queries (`ChunkRecord`), in order.
@@ -112,7 +116,7 @@ class OverlappedPolicy:
     needs_real_time = True
 
     def __init__(self, policy: Any, temporal_ensemble_m: float | None = None, delay_steps: int | None = None,
-                 ramp_steps: int = 5, clock=time.perf_counter) -> None:
+                 ramp_steps: int = 5, niceness: int = 10, clock=time.perf_counter) -> None:
         if not callable(getattr(policy, "predict_chunk", None)):
             raise ValueError(f"overlapped inference needs a policy that predicts action chunks "
                              f"(predict_chunk); {type(policy).__name__} has none")
@@ -123,7 +127,7 @@ class OverlappedPolicy:
         if temporal_ensemble_m is not None and not math.isfinite(temporal_ensemble_m):
             raise ValueError(f"OverlappedPolicy temporal_ensemble_m must be finite, got {temporal_ensemble_m!r}")
         self.policy, self.m, self.ramp_steps = policy, temporal_ensemble_m, ramp_steps
-        self._fixed_delay, self._clock = delay_steps, clock
+        self._fixed_delay, self._clock, self._niceness = delay_steps, clock, niceness
         self._requests: queue.SimpleQueue = queue.SimpleQueue()
         self._results: queue.SimpleQueue = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
@@ -203,6 +207,12 @@ class OverlappedPolicy:
         self._requests.put((self._generation, self._pending, copy))
 
     def _work(self) -> None:
+        if self._niceness and hasattr(os, "setpriority"):
+            try:  # this thread only (a Linux thread is a task of its own)
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), os.getpriority(os.PRIO_PROCESS, 0)
+                               + self._niceness)
+            except OSError:
+                pass
         while (item := self._requests.get()) is not None:
             generation, record, obs = item
             start = self._clock()
