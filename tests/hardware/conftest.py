@@ -19,7 +19,6 @@ def _guarded_rig(trajectory=None, timeout_ms=100, retries=3, time_constant_s=0.0
     loaded cores with other work while the tests run. The motors respond with a 30 ms
     lag, so the 5 degree step clamp allows them about 3 rad/s.
     """
-    options.setdefault("preset", "aloha")  # a configured kit: open_arms checks the stored table
     with emulated_rig(load_rig(), trajectory, time_constant_s=time_constant_s, **options) as (rig, emus):
         specs = [*rig.pair("leader"), *rig.pair("follower")]
         with open_arms(specs, timeout_ms=timeout_ms, retries=retries) as arms:

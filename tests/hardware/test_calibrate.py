@@ -21,7 +21,7 @@ OPEN_TICKS, CLOSED_TICKS = 2700, 1600
 
 
 def test_calibrate_writes_offsets_and_gripper(tmp_path, monkeypatch):
-    with emulated_rig(load_rig(), operator=False, preset="aloha") as (rig, emus):
+    with emulated_rig(load_rig(), operator=False) as (rig, emus):
         path = save_rig(rig, tmp_path / "rig.toml")
         emu = emus["leader_left"]
 

@@ -1,6 +1,8 @@
 """alohakit doctor on the emulated rig: the configured kit passes every check; new
 motors (the factory preset) are told what to fix; the system checks read a fake tree."""
 
+from dataclasses import replace
+
 import pytest
 
 from alohakit.hardware import doctor
@@ -12,6 +14,7 @@ def _run(preset, tmp_path, **options):
     lines = []
     with emulated_rig(load_rig(), operator=False, preset=preset, sysfs_root=tmp_path / "sys",
                       latency_timer_ms=1, **options) as (rig, _):
+        rig = replace(rig, source=tmp_path / "emulated_rig.toml")  # as `alohakit emulate` writes it
         checks = doctor.run_checks(rig, say=lines.append, sysfs_root=tmp_path / "sys",
                                    proc_root=tmp_path / "proc", bus_options={"timeout_ms": 50, "retries": 1},
                                    blink_s=0.0, camera_fps=30.0)
@@ -36,7 +39,7 @@ def test_doctor_on_factory_motors_says_what_to_fix(tmp_path):
     checks, lines = _run("factory", tmp_path)
     bad = {c.name: c.detail for c in checks if not c.ok}
     assert "systemctl disable --now ModemManager" in bad["ModemManager"]
-    assert "--fix" in bad["follower_left stored registers"]
+    assert f"alohakit teleop --rig {tmp_path / 'emulated_rig.toml'} --fix" in bad["follower_left stored registers"]
     assert "Return_Delay_Time x9" in bad["follower_left stored registers"]
     assert "leader_left scan" not in bad
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import time
 
+from dataclasses import replace
+
 import pytest
 
 from alohakit.hardware.dynamixel.protocol import Instruction, PacketError, PacketReader, encode_instruction
@@ -154,7 +156,7 @@ def test_presets():
     assert set(factory) == set(spec.motor_models) and factory[3] == {"Secondary_ID": 255}
     aloha = stored_registers(spec, "aloha")
     assert aloha[3]["Secondary_ID"] == 2 and aloha[2]["Drive_Mode"] == 1
-    with emulated_rig(rig, operator=False, preset="aloha",
+    with emulated_rig(rig, operator=False,  # the default preset: a configured kit
                       stored={"follower_left": {9: {"Return_Delay_Time": 250}}}) as (_, emus):
         emu = emus["follower_left"]
         assert emu.register(2, "Drive_Mode") == 1 and emu.register(1, "Return_Delay_Time") == 0
@@ -164,3 +166,10 @@ def test_presets():
         assert emus["follower_left"].register(2, "Return_Delay_Time") == 250
     with pytest.raises(ValueError, match="preset"):
         stored_registers(spec, "mystery")
+
+
+def test_aloha_preset_takes_the_rigs_gripper_current_limit():
+    rig = load_rig()
+    rig = replace(rig, safety=replace(rig.safety, gripper_current_limit=300))
+    with emulated_rig(rig, operator=False) as (_, emus):
+        assert emus["follower_left"].register(9, "Current_Limit") == 300

@@ -31,7 +31,7 @@ def test_eval_on_the_emulated_rig(tmp_path, write_episodes, monkeypatch, one_tor
     answers = iter(["y", "n"])  # the operator's verdicts: the robot reports no reward
     monkeypatch.setattr(builtins, "input", lambda prompt="": next(answers))
     out = tmp_path / "results.json"
-    with emulated_rig(load_rig(), operator=False, time_constant_s=0.03, preset="aloha") as (rig, _):
+    with emulated_rig(load_rig(), operator=False, time_constant_s=0.03) as (rig, _):
         rig_file = save_rig(rig, tmp_path / "emulated.toml")
         argv = ["eval", "--run", str(run), "--rig", str(rig_file), "--task", "pick_up", "--episodes", "2",
                 "--episode-len", "10", "--videos", "1", "--out", str(out)]

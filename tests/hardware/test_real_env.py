@@ -19,7 +19,7 @@ pytestmark = pytest.mark.usefixtures("quick_ceremony")
 
 @pytest.fixture
 def env_and_emus(tmp_path):
-    with emulated_rig(load_rig(), operator=False, time_constant_s=0.03, preset="aloha") as (rig, emus):
+    with emulated_rig(load_rig(), operator=False, time_constant_s=0.03) as (rig, emus):
         path = save_rig(rig, tmp_path / "emulated.toml")
         env = make_real_env(path, cameras=CAMS, height=60, width=80, episode_len=12)
         try:

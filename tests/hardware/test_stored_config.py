@@ -57,7 +57,7 @@ def test_check_and_fix_one_joint_at_a_time():
 
 
 def test_aloha_preset_has_no_differences():
-    with emulated_rig(load_rig(), operator=False, preset="aloha") as (rig, emus):
+    with emulated_rig(load_rig(), operator=False) as (rig, emus):
         for spec in rig.arms.values():
             with DynamixelBus(spec.port, timeout_ms=100, retries=3) as bus:
                 assert sc.check_stored(bus, spec, rig.safety.gripper_current_limit) == []

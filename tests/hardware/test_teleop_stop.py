@@ -15,7 +15,7 @@ pytestmark = pytest.mark.usefixtures("quick_ceremony")
 
 
 def test_sigterm_holds_and_prints_the_stop_once(tmp_path, capsys):
-    with emulated_rig(load_rig(), time_constant_s=0.03, preset="aloha") as (rig, _):
+    with emulated_rig(load_rig(), time_constant_s=0.03) as (rig, _):
         path = save_rig(rig, tmp_path / "emulated.toml")
         timer = threading.Timer(2.5, os.kill, (os.getpid(), signal.SIGTERM))
         timer.start()
@@ -29,7 +29,7 @@ def test_sigterm_holds_and_prints_the_stop_once(tmp_path, capsys):
 
 
 def test_seconds_ends_without_a_safe_stop(tmp_path, capsys):
-    with emulated_rig(load_rig(), time_constant_s=0.03, preset="aloha") as (rig, _):
+    with emulated_rig(load_rig(), time_constant_s=0.03) as (rig, _):
         path = save_rig(rig, tmp_path / "emulated.toml")
         assert cli.main(["teleop", "--rig", str(path), "--seconds", "1"]) == 0  # default bus options
     captured = capsys.readouterr()

@@ -18,6 +18,7 @@ import argparse
 import time
 from pathlib import Path
 
+from alohakit.hardware.emulation.rig import PRESETS
 from alohakit.hardware.rig import load_rig, save_rig
 
 
@@ -34,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="emulated motors' position lag in seconds (default 0.05)")
     parser.add_argument("--seconds", type=float, default=None,
                         help="stop after this long (default: until Ctrl-C)")
-    parser.add_argument("--preset", choices=("aloha", "factory"), default="aloha",
+    parser.add_argument("--preset", choices=PRESETS, default="aloha",
                         help="the motors' stored registers: aloha, a configured kit (default), or "
                              "factory, new motors (teleop --fix or alohakit doctor then have work to do)")
 

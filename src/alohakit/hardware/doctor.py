@@ -125,8 +125,10 @@ def check_scan(spec: ArmSpec, bus_options: dict) -> Check:
     return Check(name, True, f"{len(at_rate)} motors at {spec.baudrate} bps, none at {FACTORY_BAUD}")
 
 
-def arm_checks(spec: ArmSpec, bus: DynamixelBus, current_limit: int, blink_s: float) -> list[Check]:
-    """Models, stored registers, hardware errors, voltage and the LED blink of one arm."""
+def arm_checks(spec: ArmSpec, bus: DynamixelBus, current_limit: int, blink_s: float,
+               rig_path: str = "FILE") -> list[Check]:
+    """Models, stored registers, hardware errors, voltage and the LED blink of one arm;
+    ``rig_path`` is the rig file the fix commands name."""
     arm = Arm(spec, bus)
     out = []
     try:
@@ -134,7 +136,7 @@ def arm_checks(spec: ArmSpec, bus: DynamixelBus, current_limit: int, blink_s: fl
         out.append(Check(f"{spec.name} models", not warnings, "; ".join(warnings) or "as the rig says"))
     except (ValueError, ConnectionError) as e:
         return [Check(f"{spec.name} models", False, str(e))]
-    out.append(_stored(spec, bus, current_limit))
+    out.append(_stored(spec, bus, current_limit, rig_path))
     errors = {i: bus.hardware_error(i) for i in sorted(spec.motor_models)}
     bad = [f"motor {i} {describe_hardware_error(b)}" for i, b in errors.items() if b]
     out.append(Check(f"{spec.name} hardware errors", not bad,
@@ -151,7 +153,7 @@ def arm_checks(spec: ArmSpec, bus: DynamixelBus, current_limit: int, blink_s: fl
     return out
 
 
-def _stored(spec: ArmSpec, bus: DynamixelBus, current_limit: int) -> Check:
+def _stored(spec: ArmSpec, bus: DynamixelBus, current_limit: int, rig_path: str) -> Check:
     diffs = check_stored(bus, spec, current_limit)
     if not diffs:
         return Check(f"{spec.name} stored registers", True, "as the rig's table")
@@ -160,7 +162,7 @@ def _stored(spec: ArmSpec, bus: DynamixelBus, current_limit: int) -> Check:
         counts[d.register] = counts.get(d.register, 0) + 1
     summary = ", ".join(f"{r} x{n}" for r, n in counts.items())
     return Check(f"{spec.name} stored registers", False,
-                 f"{len(diffs)} differ ({summary}); alohakit teleop --rig FILE --fix writes them "
+                 f"{len(diffs)} differ ({summary}); alohakit teleop --rig {rig_path} --fix writes them "
                  f"(support the arms)")
 
 
@@ -206,7 +208,8 @@ def run_checks(rig: RigConfig, say: Callable[[str], None] = print, sysfs_root=No
             continue
         with DynamixelBus(spec.port, baudrate=spec.baudrate, sysfs_root=sysfs_root, allow_slow_usb=True,
                           **options) as bus:
-            for check in arm_checks(spec, bus, rig.safety.gripper_current_limit, blink_s):
+            for check in arm_checks(spec, bus, rig.safety.gripper_current_limit, blink_s,
+                                    str(rig.source or "FILE")):
                 add(check)
     for name, device in rig.cameras.items():
         add(check_camera(name, device, camera_fps))

@@ -31,41 +31,27 @@ log = logging.getLogger(__name__)
 #: (six joint angles and the normalized gripper per arm, left first).
 Trajectory = Callable[[float], np.ndarray]
 GESTURE_OPEN_CYCLES = 10
-#: What the emulated motors hold at start: "aloha" the rig's table (hardware/stored_config.py,
-#: as on a configured kit), "factory" the e-manual's defaults (new motors, IDs and shadows set).
-PRESETS = ("aloha", "factory")
-
-
-def preset_registers(spec: ArmSpec, preset: str, gripper_current_limit: int | None = None) -> dict:
-    """Motor ID -> {register: value} an arm's emulated motors hold under ``preset``."""
-    if preset not in PRESETS:
-        raise ValueError(f"preset must be one of {PRESETS}, got {preset!r}")
-    return expected_registers(spec, gripper_current_limit) if preset == "aloha" else {}
-
-
-#: Presets of the motors' stored registers: "factory" is every motor as delivered (a
+#: Presets of the motors' stored registers: "aloha" (the default) is what the rig expects, as
+#: on a configured kit (hardware/stored_config.py's expected_registers, the follower gripper's
+#: Current_Limit from the rig's safety settings); "factory" is every motor as delivered (a
 #: replaced motor: Secondary_ID 255, Return_Delay_Time 250, Drive_Mode 0, limits 0..4095;
-#: only ID and Baud_Rate set so the bus finds it); "aloha" is what the rig expects
-#: (hardware/stored_config.py's expected_registers); None the factory values with the
-#: shadows following their masters.
-PRESETS = (None, "factory", "aloha")
+#: only ID and Baud_Rate set so the bus finds it), which teleop --fix or doctor then fix.
+PRESETS = ("aloha", "factory")
 #: Gravity on a follower with torque off: the shoulder and elbow sag at this rate (about 3
 #: degrees per 100 ms) toward the angles where the arm lies on the table (rad).
 GRAVITY_RAD_S = 0.5
 TABLE_POSE = {"shoulder": 0.6, "elbow": 1.55}
 
 
-def stored_registers(spec: ArmSpec, preset: str | None) -> dict[int, dict[str, int]]:
-    """Motor ID -> {register: value} an arm's motors hold at power-on under ``preset``."""
+def stored_registers(spec: ArmSpec, preset: str = "aloha",
+                     gripper_current_limit: int | None = None) -> dict[int, dict[str, int]]:
+    """Motor ID -> {register: value} an arm's motors hold at power-on under ``preset``
+    (``gripper_current_limit``: the rig's ``safety.gripper_current_limit``, for "aloha")."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {PRESETS}")
     if preset == "aloha":
-        from alohakit.hardware.stored_config import expected_registers  # the rig's expected table
-
-        return {i: dict(values) for i, values in expected_registers(spec).items()}
-    if preset == "factory":
-        return {i: {"Secondary_ID": 255} for i in spec.motor_models}
-    return {i: {"Secondary_ID": j.master_id} for j in spec.joints for i in j.ids[1:]}
+        return {i: dict(values) for i, values in expected_registers(spec, gripper_current_limit).items()}
+    return {i: {"Secondary_ID": 255} for i in spec.motor_models}
 
 
 def gravity_for(spec: ArmSpec) -> dict[int, tuple[float, float]]:
@@ -81,12 +67,12 @@ def gravity_for(spec: ArmSpec) -> dict[int, tuple[float, float]]:
     return out
 
 
-def emulator_for(spec: ArmSpec, preset: str | None = None, stored: dict[int, dict[str, int]] | None = None,
-                 gravity: bool = True, **options) -> MotorChainEmulator:
+def emulator_for(spec: ArmSpec, preset: str = "aloha", stored: dict[int, dict[str, int]] | None = None,
+                 gravity: bool = True, gripper_current_limit: int | None = None, **options) -> MotorChainEmulator:
     """The emulated chain of one arm: every motor of the rig entry with the stored
     registers of ``preset`` (and ``stored`` on top), a follower's shoulder and elbow
     falling under gravity when torque is off."""
-    registers = stored_registers(spec, preset)
+    registers = stored_registers(spec, preset, gripper_current_limit)
     for motor_id, values in (stored or {}).items():
         registers.setdefault(motor_id, {}).update(values)
     return MotorChainEmulator(spec.motor_models, baudrate=spec.baudrate, stored=registers,
@@ -180,7 +166,7 @@ class LeaderPuppeteer:
 
 @contextlib.contextmanager
 def emulated_rig(rig: RigConfig, trajectory: Trajectory | None = None, operator: bool = True,
-                 preset: str | None = None, stored: dict[str, dict[int, dict[str, int]]] | None = None,
+                 preset: str = "aloha", stored: dict[str, dict[int, dict[str, int]]] | None = None,
                  gravity: bool = True, **options):
     """Start an emulator per arm (and the puppeteer when there are two leaders) and yield
     (rig pointing at the pseudo-terminals with synthetic cameras, {arm name: emulator}).
@@ -189,7 +175,8 @@ def emulated_rig(rig: RigConfig, trajectory: Trajectory | None = None, operator:
         rig: the rig to emulate.
         trajectory: the leaders' motion; None gives ``scripted_trajectory()``.
         operator: start the puppeteer (False: the leaders move only by ``set_position``).
-        preset: the motors' stored registers (PRESETS).
+        preset: the motors' stored registers (PRESETS): "aloha" a configured kit,
+            "factory" new motors.
         stored: arm name -> motor ID -> {register: value} on top of the preset.
         gravity: the followers' shoulders and elbows fall with torque off (False: a test
             that needs them to stay where they are before the torque goes on).
@@ -201,7 +188,8 @@ def emulated_rig(rig: RigConfig, trajectory: Trajectory | None = None, operator:
             raise ValueError(f"stored: no arm {name!r} in rig {rig.name}; arms: {sorted(rig.arms)}")
     with contextlib.ExitStack() as stack:
         emulators = {name: stack.enter_context(
-            emulator_for(spec, preset, (stored or {}).get(name), gravity, **options))
+            emulator_for(spec, preset, (stored or {}).get(name), gravity, rig.safety.gripper_current_limit,
+                         **options))
                      for name, spec in rig.arms.items()}
         emulated = rig.with_ports({name: emu.port for name, emu in emulators.items()})
         emulated = replace(emulated, name=f"{rig.name}_emulated",
