@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from alohakit.hardware.rig import SafetyConfig, load_rig
-from alohakit.hardware.safety import GoalClamp, clamp_goal
+from alohakit.hardware.safety import TURNING_JOINTS, GoalClamp, clamp_goal, short_way
 
 angles = st.floats(-10.0, 10.0, allow_nan=False)
 FOLLOWER = load_rig().arms["follower_left"]
@@ -29,7 +29,9 @@ def test_follower_clamp_holds_for_any_command(goal, present):
     # Within the step of the present position wherever that is possible at all.
     reachable = (present + step >= lower) & (present - step <= upper)
     assert np.all(np.abs(out - present)[reachable] <= step[reachable] + 1e-12)
-    # A goal that already satisfies both is sent unchanged; nothing changes silently.
+    # A goal that already satisfies both is sent unchanged (forearm_roll and wrist_rotate:
+    # taken the short way round first); nothing changes silently.
+    goal = short_way(goal, present, clamp.turning)
     ok = (goal >= lower) & (goal <= upper) & (np.abs(goal - present) <= step)
     np.testing.assert_array_equal(out[ok], goal[ok])
     assert clamp.counts.total == int((~ok).sum())
@@ -47,6 +49,29 @@ def test_clamp_is_the_nearest_point_of_both_ranges(g, p, lo, width, s):
         assert math.isclose(out, nearest, abs_tol=(b - a) / 2000 + 1e-9)
     else:  # the limits win
         assert lo <= out <= hi
+
+
+def test_a_leader_crossing_pi_never_turns_the_follower_the_long_way():
+    """The leader's forearm_roll / wrist_rotate reads +pi - e, then -pi + e: the follower's goal
+    must not jump by 2 pi, nor step toward it the long way; it stops at its limit by +pi."""
+    clamp = GoalClamp(FOLLOWER, SafetyConfig(max_step_deg=5.0))
+    present = np.zeros(7)
+    k = [FOLLOWER.joints.index(FOLLOWER.joint(n)) for n in TURNING_JOINTS]
+    present[k] = 3.10
+    goal = present.copy()
+    goal[k] = -3.10  # 0.083 rad past pi, the short way
+    out = clamp(goal, present)
+    upper = np.array([FOLLOWER.joints[i].upper for i in k])
+    np.testing.assert_allclose(out[k], upper)  # at the limit next to +pi, not 5 degrees toward -pi
+    assert clamp.counts.limit[k].tolist() == [1, 1] and clamp.counts.step[k].tolist() == [0, 0]
+    back = clamp(np.where(np.isin(np.arange(7), k), 3.12, 0.0), out)  # the leader comes back
+    np.testing.assert_allclose(back[k], 3.12)
+    elbow = FOLLOWER.joints.index(FOLLOWER.joint("elbow"))  # a joint that does not turn: no wrap
+    far = np.zeros(7)
+    far[elbow] = 1.6
+    start = np.zeros(7)
+    start[elbow] = -1.7
+    assert clamp(far, start)[elbow] > -1.7
 
 
 def test_step_zero_turns_the_step_clamp_off():

@@ -50,6 +50,22 @@ def clamp_goal(goal: np.ndarray, present: np.ndarray, lower: np.ndarray, upper: 
     return np.clip(stepped, lower, upper)
 
 
+#: Joints that turn a full circle, so their angle wraps at +-pi (ticks 0 and 4095 of one turn,
+#: https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#present-position132): a leader that
+#: crosses pi reads about -pi. Their goals are taken the short way round from the present position.
+TURNING_JOINTS = ("forearm_roll", "wrist_rotate")
+
+
+def short_way(goal: np.ndarray, reference: np.ndarray, turning: np.ndarray) -> np.ndarray:
+    """The goal, with each ``turning`` joint's angle replaced by its equivalent (modulo
+    2 pi) nearest ``reference``: a goal that wrapped from +pi to -pi stays a small step
+    (the limit clamp then stops the joint at its limit) instead of a turn the long way."""
+    out = np.array(goal, dtype=np.float64)
+    wraps = turning & (np.abs(out - reference) > math.pi)
+    out[wraps] = reference[wraps] + (out[wraps] - reference[wraps] + math.pi) % (2 * math.pi) - math.pi
+    return out
+
+
 @dataclass
 class ClampCounts:
     """How many goals each clamp changed, per joint: (7,) each."""
@@ -76,6 +92,7 @@ class GoalClamp:
         self.upper = np.array([j.upper for j in spec.joints])  # (7,)
         step_deg = [safety.max_step_deg] * 6 + [safety.gripper_max_step_deg]
         self.max_step = np.array([math.radians(d) if d > 0 else np.inf for d in step_deg])
+        self.turning = np.array([j.name in TURNING_JOINTS for j in spec.joints])  # (7,)
         self.counts = ClampCounts()
         self.last: np.ndarray | None = None  # (7,) the last goal sent; None: step from present
 
@@ -85,10 +102,12 @@ class GoalClamp:
         A follower's gripper steps from its last goal, not from where it is: closed on an
         object it stays short of the goal, and a step from the present position would cap
         the squeeze at a 10 degree error, far below the Current_Limit that is the gripper's
-        real safety (current-based position mode, https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#operating-mode11)."""
+        real safety (current-based position mode, https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#operating-mode11).
+        forearm_roll and wrist_rotate goals go the short way round (``short_way``)."""
         reference = np.array(present, dtype=np.float64)
         if self.last is not None and self.spec.role == "follower":
             reference[6] = self.last[6]
+        goal = short_way(goal, reference, self.turning)
         out = clamp_goal(goal, reference, self.lower, self.upper, self.max_step)
         self.last = out.copy()
         limited = (goal < self.lower) | (goal > self.upper)
