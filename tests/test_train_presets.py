@@ -118,3 +118,22 @@ def test_l1_and_kl_are_logged_apart_and_the_summary_compares_like_with_like(tmp_
     assert re.search(r"train \(mean of the last 4 steps\): loss [\d.]+, l1 [\d.]+, kl [\d.]+", text)
     assert re.search(r"validation at step \d \(lowest loss\): loss [\d.]+, l1 [\d.]+, kl [\d.]+", text)
     assert (tmp_path / "run" / "loss.png").stat().st_size > 0
+
+
+def test_action_offset_pairs_obs_t_with_action_t_plus_offset(tmp_path, write_episodes):
+    from alohakit.data.dataset import ChunkDataset
+    from alohakit.data.stats import compute_stats
+
+    paths = write_episodes(tmp_path, [6, 5], cameras=("top",), image_hw=(32, 40))
+    eps = [EpisodeFile(p) for p in paths]
+    stats = compute_stats({"qpos": [e.qpos for e in eps], "action": [e.action for e in eps]})
+    kw = dict(cameras=("top",), image_size=(32, 40), chunk_size=3, stats=stats, use_env_state=False)
+    for in_memory in (True, False):
+        plain = ChunkDataset(paths, in_memory=in_memory, **kw)
+        shifted = ChunkDataset(paths, in_memory=in_memory, action_offset=1, **kw)
+        assert len(plain) == 11 and len(shifted) == 9
+        b0, b1 = plain.__getitems__([6, 7]), shifted.__getitems__([5])  # episode 1, t = 0 (and 1)
+        assert torch.equal(b1["qpos"][0], b0["qpos"][0]) and torch.equal(b1["images"][0], b0["images"][0])
+        torch.testing.assert_close(b1["action"][0, :2], b0["action"][1, :2])  # action[t+1..]
+    with pytest.raises(ValueError, match="action_offset must be an integer >= 0"):
+        TrainConfig(data_dir="d", steps=1, action_offset=-1)

@@ -48,7 +48,7 @@ class TrainConfig:
             process on this machine) before frames are read from the files instead.
         log_every: Steps between loss logs (the loss is fetched from the device then).
         eval_every: Steps between success measurements on validation rollouts (0: never;
-            needs the rollout probe that `alohakit.evaluate_run.success_probe` makes).
+            needs the rollout probe that `alohakit.protocol.success_probe` makes).
         eval_episodes: Validation rollouts per measurement (seeds VALIDATION_ROLLOUT_SEED + i).
         select: Which checkpoint is "best": the lowest validation "loss" (the paper; the
             CVAE's posterior z, not the z = 0 used at inference) or the highest validation

@@ -220,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
             logging.getLogger("alohakit.train").warning(warning)
         probe = None
         if cfg.eval_every:
-            from alohakit.evaluate_run import success_probe
+            from alohakit.protocol import success_probe
 
             probe = success_probe(args.out, cfg.eval_episodes)
         result = train(act, cfg, args.out, resume=args.resume, probe=probe)

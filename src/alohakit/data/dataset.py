@@ -202,6 +202,9 @@ class ChunkDataset(Dataset):
         in_memory: Decode all frames now and keep them; False reads frames per sample.
         decode_workers: Processes decoding the episodes in parallel when in memory; None:
             up to 8 for more than `PARALLEL_DECODE_FRAMES` frames, else 0 (this process).
+        action_offset: Sample t pairs obs[t] with action[t + action_offset ...]; an episode
+            then gives length - action_offset samples (docs/ARCHITECTURE.md, "Episodes on
+            disk": 1 for data recorded the original ALOHA way).
     """
 
     def __init__(
@@ -215,12 +218,14 @@ class ChunkDataset(Dataset):
         use_env_state: bool,
         in_memory: bool,
         decode_workers: int | None = None,
+        action_offset: int = 0,
     ) -> None:
         self.cameras = tuple(cameras)
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.chunk_size = int(chunk_size)
         self.use_env_state = use_env_state
         self.in_memory = in_memory
+        self.action_offset = int(action_offset)
         keys = ("qpos", "action", "env_state") if use_env_state else ("qpos", "action")
         norm = stats_arrays(stats, keys)
 
@@ -241,8 +246,12 @@ class ChunkDataset(Dataset):
                         f"{path}: {key} has {arr.shape[1]} dimensions but the normalization stats "
                         f"have {len(mean)}; the run was trained on other data"
                     )
-                low_dim[key].append(((arr - mean) / std).astype(np.float32))
-            lengths.append(int(ep.length))
+                # obs rows 0..T-1-offset, action rows offset..T-1: row t of both is sample t
+                rows = arr[self.action_offset:] if key == "action" else arr[:len(arr) - self.action_offset]
+                low_dim[key].append(((rows - mean) / std).astype(np.float32))
+            if ep.length <= self.action_offset:
+                raise ValueError(f"{path}: {ep.length} steps, not more than action_offset {self.action_offset}")
+            lengths.append(int(ep.length) - self.action_offset)
             ep.close()
         self.lengths = np.asarray(lengths, dtype=np.int64)
         self.starts = np.concatenate([[0], np.cumsum(self.lengths)[:-1]]).astype(np.int64)
@@ -310,7 +319,7 @@ class ChunkDataset(Dataset):
         loader = DataLoader(episodes, batch_size=None, num_workers=workers)
         for episode, frames in enumerate(loader):
             start = self.starts[episode]
-            out[start:start + len(frames)] = frames.numpy()
+            out[start:start + self.lengths[episode]] = frames[:self.lengths[episode]].numpy()
         return out
 
 

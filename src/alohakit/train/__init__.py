@@ -62,7 +62,7 @@ from alohakit.train_config import TrainConfig
 _ValidationLoss = ValidationLoss  # the name alohakit.train_baselines uses
 
 #: probe(model, step) -> success rate on the validation rollouts
-#: (alohakit.evaluate_run.success_probe makes one).
+#: (alohakit.protocol.success_probe makes one).
 Probe = Callable[[torch.nn.Module, int], float]
 
 __all__ = ["TrainConfig", "TrainResult", "train", "load_policy", "load_run"]
@@ -134,7 +134,7 @@ def _datasets(run: PreparedRun, cfg: TrainConfig, dist: Dist, cameras=None, chun
     make = lambda infos: ChunkDataset(  # noqa: E731
         [i.reader for i in infos], cameras=cameras, image_size=act.image_size,
         chunk_size=chunk_size, stats=run.stats, use_env_state=getattr(act, "env_state_dim", 0) > 0,
-        in_memory=in_memory)
+        in_memory=in_memory, action_offset=cfg.action_offset)
     return make(run.train_episodes), (make(run.val_episodes) if run.val_episodes else None), in_memory
 
 
@@ -161,7 +161,7 @@ def train(act: ACTConfig, cfg: TrainConfig, run_dir: str | os.PathLike, resume: 
     device = resolve_device(cfg.device, dist.local_rank)
     cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, device))
     if cfg.eval_every and probe is None:
-        raise ValueError("eval_every > 0 needs a probe: pass probe=alohakit.evaluate_run.success_probe(...)")
+        raise ValueError("eval_every > 0 needs a probe: pass probe=alohakit.protocol.success_probe(...)")
     if dist.world_size > 1 and not torch_dist.is_initialized():
         if device.type == "cuda":
             torch.cuda.set_device(device)
