@@ -88,6 +88,17 @@ def _check(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.rig is None:
+        return _run(args)
+    from alohakit.commands._rig_session import ctrl_c_as_interrupt
+    from alohakit.hardware.safety import terminate_as_interrupt
+
+    # On the robot `kill` (SIGTERM) holds the followers like Ctrl-C, and both exit 130.
+    with terminate_as_interrupt(), ctrl_c_as_interrupt():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     _check(args)
     video_size = _size(args.video_size)
     if args.rig is not None:

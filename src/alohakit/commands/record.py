@@ -9,8 +9,8 @@ camera. After each episode: the loop-rate diagnosis, then keep (Enter / k, or op
 close both leader grippers), redo (r, or the left leader gripper closed for a second) or
 keep-and-stop (q, or the right one). An episode whose mean rate fell below --min-rate
 (default: the rig's min_rate_hz, 42 Hz) is offered for a redo. Files are numbered after
-the highest episode already in DIR and never overwritten; Ctrl-C holds the robot and
-loses at most the episode in progress.
+the highest episode already in DIR and never overwritten; Ctrl-C (or SIGTERM) holds the
+robot and loses at most the episode in progress.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from alohakit.data.hdf5 import COMPRESSIONS, DEFAULT_COMPRESSION
 from alohakit.hardware.arm import open_arms
 from alohakit.hardware.cameras import rig_cameras
 from alohakit.hardware.rig import load_rig
-from alohakit.hardware.safety import GuardedArm
+from alohakit.hardware.safety import GuardedArm, terminate_as_interrupt
 from alohakit.hardware.session.episodes import RecordSettings
 from alohakit.hardware.session.recording import record_session
 
@@ -68,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
         compression=args.compression,
     )
     keys = keys_if_terminal()
-    with ctrl_c_as_interrupt(f"episodes written before the stop are complete in {settings.out_dir}"):
+    # `kill` (SIGTERM) holds the robot like Ctrl-C, as in teleop.
+    with terminate_as_interrupt(), ctrl_c_as_interrupt(f"episodes written before the stop are complete in {settings.out_dir}"):
         if args.sim:
             result = run_sim_session(args, rig, settings, keys, record=True, first_seed=args.seed)
         else:
