@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("record", "record human demonstrations on the real robot"),
     "calibrate": ("calibrate", "record a rig's gripper constants and joint offsets"),
     "motors": ("motors", "scan a bus, read or write motor registers by name"),
+    "setup": ("setup", "print or write the udev rules naming a rig's motor ports and cameras"),
     "doctor": ("doctor", "check a rig: ports, latency, motors, stored registers, voltage, cameras"),
     "emulate": ("emulate", "start emulated motor chains of a rig on pseudo-terminals"),
 }

@@ -5,12 +5,11 @@ A rig names its arms (role leader or follower, side left or right), the serial p
 baud rate of each arm's motor chain, every joint's motor IDs (the master first, then its
 shadow motors, which follow the master through Secondary_ID and are never commanded),
 motor model, direction, joint limits and offset, each gripper's calibration (open and
-close as a joint angle and as a finger position), the camera device paths and the safety
-settings. ``load_rig`` validates everything and names the file and field in each error;
-``save_rig`` writes the same layout back (``alohakit calibrate`` uses it).
+close as a joint angle and as a finger position), the camera device paths, the safety settings
+and optionally the adapters' and cameras' USB serials. ``load_rig`` validates everything, naming
+the file and field in each error; ``save_rig`` writes the same layout back (``alohakit calibrate``).
 
-Angles are radians, positions metres. A joint's angle is
-``direction * (ticks - 2048) * 2 pi / 4096 + offset`` (hardware/arm.py).
+Angles are radians, positions metres; a joint's angle is ``direction * (ticks - 2048) * 2 pi / 4096 + offset``.
 """
 
 from __future__ import annotations
@@ -86,6 +85,7 @@ class ArmSpec:
         gripper_position: finger position (m) at open and close.
         gesture_closed_below: leaders only: the operator signals "start" by closing the
             gripper below this joint angle (rad), -0.3 on the original build.
+        serial: the USB adapter's serial (ATTRS{serial}) for ``alohakit setup``'s udev rule, or None.
     """
 
     name: str
@@ -97,6 +97,7 @@ class ArmSpec:
     gripper_joint: GripperCalibration
     gripper_position: GripperCalibration
     gesture_closed_below: float | None = None
+    serial: str | None = None
 
     @property
     def master_ids(self) -> tuple[int, ...]:
@@ -148,14 +149,16 @@ class SafetyConfig:
 
 @dataclass(frozen=True)
 class RigConfig:
-    """A whole rig. ``arms`` maps each arm's key to its spec; ``cameras`` maps camera
-    names to device paths (or ``synthetic``); ``source`` is the file it was read from."""
+    """A whole rig. ``arms`` maps each arm's key to its spec; ``cameras`` camera names to
+    device paths (or ``synthetic``); ``camera_serials`` (optional) camera names to their USB
+    serial numbers, for ``alohakit setup``; ``source`` is the file it was read from."""
 
     name: str
     arms: dict[str, ArmSpec]
     cameras: dict[str, str] = field(default_factory=dict)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     source: Path | None = None
+    camera_serials: dict[str, str] = field(default_factory=dict)
 
     def arm(self, role: str, side: str) -> ArmSpec:
         """The arm with this role and side; RigError if the rig has none."""
@@ -248,6 +251,7 @@ def _arm(f: _Fields, name: str) -> ArmSpec:
     if side not in SIDES:
         raise f.error("side", f"must be one of {SIDES}, got {side!r}")
     port = f.get("port", str)
+    serial = f.get("serial", str, None)
     baudrate = f.get("baudrate", int, 1_000_000)
     if baudrate not in BAUDRATES:
         raise f.error("baudrate", f"must be one of {BAUDRATES}, got {baudrate}")
@@ -280,7 +284,7 @@ def _arm(f: _Fields, name: str) -> ArmSpec:
     dup = sorted({i for i in ids if ids.count(i) > 1})
     if dup:
         raise jf.error("ids", f"repeat motor IDs {dup} within one arm; every motor needs its own ID")
-    return ArmSpec(name, role, side, port, baudrate, joints, joint_cal, position_cal, gesture)
+    return ArmSpec(name, role, side, port, baudrate, joints, joint_cal, position_cal, gesture, serial)
 
 
 def _safety(f: _Fields) -> SafetyConfig:
@@ -327,9 +331,14 @@ def parse_rig(data: dict[str, Any], source: str = "<rig>") -> RigConfig:
         if not isinstance(device, str) or not device:
             raise RigError(f"{source}: rig.cameras.{cam} must be a device path or "
                            f"{SYNTHETIC_CAMERA!r}, got {device!r}")
+    serials = top.get("camera_serials", dict, {})
+    for cam, serial in serials.items():
+        if cam not in cameras or not isinstance(serial, str) or not serial:
+            raise RigError(f"{source}: rig.camera_serials.{cam} must be the serial (a string) of a camera "
+                           f"under [cameras] ({', '.join(cameras) or 'none'}), got {serial!r}")
     safety = _safety(_Fields(top.get("safety", dict, {}), "rig.safety", source))
     top.finish()
-    return RigConfig(name, arms, dict(cameras), safety)
+    return RigConfig(name, arms, dict(cameras), safety, camera_serials=dict(serials))
 
 
 def load_rig(path: str | Path | None = None) -> RigConfig:
@@ -368,8 +377,8 @@ def rig_to_dict(rig: RigConfig) -> dict[str, Any]:
         if a.gesture_closed_below is not None:
             gripper["gesture_closed_below"] = a.gesture_closed_below
         arms[key] = {
-            "role": a.role, "side": a.side, "port": a.port, "baudrate": a.baudrate,
-            "gripper": gripper,
+            "role": a.role, "side": a.side, "port": a.port, **({"serial": a.serial} if a.serial else {}),
+            "baudrate": a.baudrate, "gripper": gripper,
             "joints": {
                 j.name: {"ids": list(j.ids), "model": j.model, "direction": j.direction,
                          "min": j.lower, "max": j.upper, "offset": j.offset}
@@ -378,7 +387,8 @@ def rig_to_dict(rig: RigConfig) -> dict[str, Any]:
         }
     s = rig.safety
     safety = {k: getattr(s, k) for k in SafetyConfig.__dataclass_fields__}
-    return {"name": rig.name, "safety": safety, "cameras": dict(rig.cameras), "arms": arms}
+    serials = {"camera_serials": dict(rig.camera_serials)} if rig.camera_serials else {}
+    return {"name": rig.name, "safety": safety, "cameras": dict(rig.cameras), **serials, "arms": arms}
 
 
 def save_rig(rig: RigConfig, path: str | Path) -> Path:
