@@ -123,3 +123,25 @@ def test_a_stale_camera_stops_recording_safely(tmp_path, guarded_rig):
     message = str(e.value)
     assert "camera cam_left_wrist is stale" in message and "holding position" in message
     assert not e.value.interrupted and list(tmp_path.iterdir()) == []
+
+
+def test_a_gripper_overload_flags_the_episode_and_recording_goes_on(tmp_path, guarded_rig):
+    settings = RecordSettings(task="demo", episodes=2, steps=60, out_dir=tmp_path)
+    lines = []
+    with guarded_rig(operator=False) as (rig, emus, leaders, followers), _cameras() as cams:
+        emu = emus["follower_left"]
+        gripper = rig.arms["follower_left"].gripper.master_id
+
+        class Overload(Keys):  # the episode polls once per step: overload in its tenth step
+            def poll(self):
+                if len(self.script) == 124 - 10:  # of 124 polls scripted: "", 60 steps, "k", twice
+                    emu.trigger_overload(gripper)
+                return super().poll()
+
+        keys = Overload(["", *[None] * 60, "k", "", *[None] * 60, "k"])
+        result = record_session(leaders, followers, cams, settings, 200, keys=keys, say=lines.append)
+        assert emu.register(gripper, "Hardware_Error_Status") == 0  # rebooted before the second
+    first, second = (EpisodeFile(p) for p in result.paths)
+    assert first.attrs["gripper_fault"] == "follower_left" and first.length == 60
+    assert second.attrs["gripper_fault"] == "" and second.length == 60
+    assert any("gripper overload on follower_left" in line for line in lines)

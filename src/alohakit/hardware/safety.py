@@ -173,6 +173,17 @@ class GuardedArm:
         self._last_command_s = time.perf_counter()
         return sent
 
+    def tolerate_gripper_overload(self) -> None:
+        """A follower gripper's overload shutdown (the most common ALOHA fault: the gripper
+        squeezed too long) no longer stops the loop: the gripper goes limp, the arm goes on,
+        ``gripper_fault`` says so, and the opening's gripper reboot clears it."""
+        self.arm.bus.tolerated.add(self.arm.spec.gripper.master_id)
+
+    @property
+    def gripper_fault(self) -> bool:
+        """The gripper reported an overload since its last reboot (tolerate_gripper_overload)."""
+        return self.arm.spec.gripper.master_id in self.arm.bus.alerts
+
     def set_watchdog(self, armed: bool) -> None:
         """Arm (the rig's watchdog_ms) or clear Bus_Watchdog on every joint. Writing 0
         also clears a watchdog that fired, which otherwise blocks new goals."""

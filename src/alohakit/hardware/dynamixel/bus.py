@@ -38,12 +38,7 @@ from alohakit.hardware.dynamixel.port import (
 )
 from alohakit.hardware.dynamixel.protocol import ALERT_BIT, MAX_ID, StatusError
 from alohakit.hardware.dynamixel.registers import (
-    BAUD_RATES,
-    HardwareError,
-    Register,
-    model_name,
-    register,
-    registers_in_span,
+    BAUD_RATES, HardwareError, Register, model_name, register, registers_in_span,
 )
 
 log = logging.getLogger(__name__)
@@ -90,6 +85,10 @@ class DynamixelBus:
         self.sysfs_root, self.allow_slow_usb = sysfs_root, allow_slow_usb
         self.latency_ms = 0.0
         self._models: dict[int, int] = {}
+        # An overload alone (https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#hardware-error-status70) on a
+        # ``tolerated`` motor is put in ``alerts`` (cleared by its reboot) instead of raised.
+        self.tolerated: set[int] = set()
+        self.alerts: dict[int, HardwareError] = {}
         self._lock = threading.RLock()
         self._port: _PortHandler | None = None
         self._packet = CheckedPacketHandler()
@@ -189,6 +188,7 @@ class DynamixelBus:
     def reboot(self, motor_id: int) -> None:
         """Reboot a motor (clears a hardware error) and wait until it answers again."""
         _check_id(motor_id)
+        self.alerts.pop(motor_id, None)
         with self._lock:
             def attempt():
                 return self._status_result(*self._packet.reboot(self._open(), motor_id))
@@ -356,9 +356,15 @@ class DynamixelBus:
 
     def _check_status(self, motor_id: int, reg: Register, error: int) -> None:
         """Raise for a status error byte: the alert bit first, then an error number."""
+        if error & ALERT_BIT and motor_id in self.alerts:
+            error &= ~ALERT_BIT  # a tolerated overload, already read
         if error & ALERT_BIT:
             hw = self._register(motor_id, "Hardware_Error_Status")
             data, _ = self._retry(motor_id, hw.name, lambda: self._read_once(motor_id, hw))
+            if motor_id in self.tolerated and hw.decode(data) & sum(HardwareError) == HardwareError.OVERLOAD:
+                self.alerts[motor_id] = HardwareError.OVERLOAD
+                log.warning("%s motor %d: overload shutdown (torque off until it reboots); going on", self.port, motor_id)
+                return self._check_status(motor_id, reg, error & ~ALERT_BIT)
             raise errors.hardware_error(hw.decode(data), port=self.port, motor_id=motor_id, register=reg.name)
         if error:
             raise errors.refused_error(error, port=self.port, motor_id=motor_id, register=reg.name, eeprom=reg.eeprom)

@@ -7,8 +7,10 @@ normalized leader gripper angle per arm) and the newest frame of every camera, w
 an ACT-format episode by the same writer as the sim (alohakit.data.hdf5, atomic). After
 each episode the loop-rate diagnosis is shown and the operator keeps it, redoes it or
 stops; an episode whose mean rate fell below the rig's ``min_rate_hz`` is offered for a
-redo first. Ctrl-C, a motor error or a stale camera holds the followers and loses at most
-the episode in progress.
+redo first. A follower gripper's overload shutdown does not stop the session: the episode's
+``gripper_fault`` attribute names the arms (empty when none) and the opening reboots the
+gripper before the next one. Ctrl-C, another motor error or a stale camera holds the
+followers and loses at most the episode in progress.
 """
 
 from __future__ import annotations
@@ -45,10 +47,16 @@ def record_episode(teleop: Teleop, cameras: CameraGroup, steps: int, task: str, 
     for g in teleop.followers:
         g.set_watchdog(False)
     summary = loop.stats.summary()
+    faulted = [g.name for g in teleop.followers if g.gripper_fault]
     episode = builder.build({"task": task, "mean_rate_hz": round(summary.rate_hz, 3),
-                             "p99_period_ms": round(summary.p99_period_ms, 3), "missed_deadlines": summary.missed})
+                             "p99_period_ms": round(summary.p99_period_ms, 3), "missed_deadlines": summary.missed,
+                             "gripper_fault": ",".join(faulted)})
     clamps = teleop.clamp_report()
-    return Take(episode, summary, (f"goals clamped: {clamps}",) if clamps else ())
+    report = [f"goals clamped: {clamps}"] if clamps else []
+    if faulted:
+        report.append(f"gripper overload on {', '.join(faulted)}: the episode is flagged (attribute gripper_fault); "
+                      f"the gripper reboots before the next one")
+    return Take(episode, summary, tuple(report))
 
 
 def record_session(leaders: list[GuardedArm], followers: list[GuardedArm], cameras: CameraGroup,
@@ -68,6 +76,9 @@ def record_session(leaders: list[GuardedArm], followers: list[GuardedArm], camer
         SafeStop: Ctrl-C, a motor error or a stale camera; the files already written
             are complete (each is written atomically).
     """
+    for g in followers:  # an overloaded gripper flags the episode instead of ending the session
+        g.tolerate_gripper_overload()
+
     def record_one(index: int) -> Take:
         return record_episode(Teleop(leaders, followers), cameras, settings.steps, settings.task, keys)
 
