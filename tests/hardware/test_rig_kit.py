@@ -56,3 +56,18 @@ def test_open_with_fix_writes_and_clamps_the_limits():
             assert arm.spec.joint("waist").upper == pytest.approx((4095 - 2048) * RAD_PER_TICK)
         assert any("support the arm" in line for line in said)
         assert emus["follower_left"].register(9, "Current_Limit") == rig.safety.gripper_current_limit
+
+
+def test_open_reads_every_motors_hardware_error_and_refuses_or_reboots():
+    from alohakit.hardware.arm import MotorFaultError
+
+    with emulated_rig(load_rig(), operator=False) as (rig, emus):
+        emus["follower_left"].trigger_overload(3)  # a shadow: never commanded, still read
+        spec = rig.arms["follower_left"]
+        with pytest.raises(MotorFaultError, match=r"motor 3 \(shoulder\) overload.*--reboot-faulted"):
+            with open_arms([spec], timeout_ms=50):
+                pass
+        said = []
+        with open_arms([spec], timeout_ms=50, reboot_faulted=True, say=said.append):
+            assert emus["follower_left"].register(3, "Hardware_Error_Status") == 0
+        assert said == [said[0]] and "rebooted motor 3 (shoulder) overload" in said[0]

@@ -30,6 +30,8 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fix", action="store_true",
                         help="write the motors' stored registers that differ from the rig's table "
                              "(torque off one joint at a time: support the arms) instead of refusing")
+    parser.add_argument("--reboot-faulted", action="store_true",
+                        help="reboot motors that report a hardware error at open (an overload) instead of refusing")
 
 
 def bus_options(args: argparse.Namespace) -> dict:
@@ -38,7 +40,8 @@ def bus_options(args: argparse.Namespace) -> dict:
         raise ValueError(f"--timeout-ms must be > 0, got {args.timeout_ms:g}")
     if args.retries < 0:
         raise ValueError(f"--retries must be >= 0, got {args.retries}")
-    return {"timeout_ms": args.timeout_ms, "retries": args.retries, "fix": getattr(args, "fix", False)}
+    return {"timeout_ms": args.timeout_ms, "retries": args.retries, "fix": getattr(args, "fix", False),
+            "reboot_faulted": getattr(args, "reboot_faulted", False)}
 
 
 def add_sim_arguments(parser: argparse.ArgumentParser) -> None:

@@ -19,11 +19,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from alohakit.hardware.dynamixel.bus import DynamixelBus
-from alohakit.hardware.dynamixel.errors import MotorCommError
+from alohakit.hardware.dynamixel.errors import MotorCommError, describe_hardware_error
 from alohakit.hardware.dynamixel.registers import CONTROL_TABLES, MODEL_NAMES, OperatingMode
 from alohakit.hardware.rig import JOINTS, ArmSpec, SafetyConfig
 
 log = logging.getLogger(__name__)
+
+
+class MotorFaultError(RuntimeError):
+    """Motors report a hardware error at open; the message lists them."""
 
 TICKS_PER_TURN = 4096
 CENTER_TICK = 2048  # 0 rad: the middle of 0..4095 (https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#present-position132)
@@ -165,9 +169,30 @@ class Arm:
         return warnings
 
 
+def check_hardware_errors(arm: Arm, reboot: bool = False, say=print) -> None:
+    """Read every motor's Hardware_Error_Status, shadows included (a faulted motor has its
+    torque off: https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#hardware-error-status70);
+    reboot the faulted ones with ``reboot``, else refuse.
+
+    Raises:
+        MotorFaultError: motors report a hardware error (without ``reboot``).
+    """
+    faulted = {i: b for i in sorted(arm.spec.motor_models) if (b := arm.bus.hardware_error(i))}
+    if not faulted:
+        return
+    joint = {i: j.name for j in arm.spec.joints for i in j.ids}
+    listed = "; ".join(f"motor {i} ({joint[i]}) {describe_hardware_error(b)}" for i, b in faulted.items())
+    if not reboot:
+        raise MotorFaultError(f"arm {arm.name} on {arm.spec.port}: {listed}; their torque is off until they "
+                              f"reboot: add --reboot-faulted (support the arm)")
+    for motor_id in faulted:
+        arm.bus.reboot(motor_id)
+    say(f"arm {arm.name}: rebooted {listed}")
+
+
 @contextlib.contextmanager
 def open_arms(specs: list[ArmSpec], check: bool = True, safety: SafetyConfig | None = None,
-              fix: bool = False, say=print, **bus_options):
+              fix: bool = False, say=print, reboot_faulted: bool = False, **bus_options):
     """Open one bus per arm (each arm has its own USB port) and yield the Arms.
 
     Args:
@@ -178,6 +203,8 @@ def open_arms(specs: list[ArmSpec], check: bool = True, safety: SafetyConfig | N
             own position limits.
         safety: the rig's safety settings (the follower gripper's Current_Limit).
         fix: write the stored registers that differ instead of refusing.
+        reboot_faulted: reboot motors that report a hardware error instead of refusing
+            (``check_hardware_errors``, with ``check``).
         say: where ``fix`` reports what it writes.
         bus_options: passed to DynamixelBus (timeout_ms, retries).
 
@@ -194,6 +221,7 @@ def open_arms(specs: list[ArmSpec], check: bool = True, safety: SafetyConfig | N
             arm = Arm(spec, bus)
             if check:
                 arm.check_motors()
+                check_hardware_errors(arm, reboot_faulted, say)
                 arm = Arm(prepare_arm(bus, spec, limit, fix, say), bus)
             arms.append(arm)
         yield arms
