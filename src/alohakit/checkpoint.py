@@ -60,9 +60,9 @@ CHECKPOINTS = ("best", "last")
 STAGES = ("byol",)
 
 
-def eval_results_name(checkpoint: str, mode: str) -> str:
-    """The file name of an evaluation's results in the run directory."""
-    return f"eval_{checkpoint}_{mode}.json"
+def eval_results_name(checkpoint: str, mode: str, env: str = "alohakit") -> str:
+    """The file name of an evaluation's results in the run directory (another sim's: ``_<env>``)."""
+    return f"eval_{checkpoint}_{mode}{'' if env == 'alohakit' else '_' + env}.json"
 
 
 @dataclass

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from alohakit.data.video import tile
+from alohakit.gym_aloha_env import GymAlohaSpec, make_gym_aloha_env
 from alohakit.metrics import Rollout
 from alohakit.robot import FPS, MAX_REWARD
 from alohakit.sim.spec import SimSpec
@@ -62,8 +63,8 @@ class RigSpec:
             raise ValueError(f"image size must be positive, got {self.height}x{self.width}")
 
 
-#: The env a rollout runs in: a sim env (``alohakit.sim.SimSpec``) or the real robot.
-EnvSpec = SimSpec | RigSpec
+#: The env a rollout runs in: our sim (SimSpec), gym-aloha's (GymAlohaSpec) or the real robot.
+EnvSpec = SimSpec | GymAlohaSpec | RigSpec
 
 
 def with_cameras(spec: EnvSpec, cameras: Sequence[str]) -> EnvSpec:
@@ -72,7 +73,7 @@ def with_cameras(spec: EnvSpec, cameras: Sequence[str]) -> EnvSpec:
 
 
 def build_env(spec: EnvSpec):
-    """The sim env of a `SimSpec`, or the real robot's of a `RigSpec`.
+    """The sim env of a `SimSpec`, gym-aloha's of a `GymAlohaSpec`, or the robot's of a `RigSpec`.
 
     The hardware package is imported only for the real robot, so sim evaluation never
     needs it.
@@ -82,6 +83,8 @@ def build_env(spec: EnvSpec):
 
         return make_real_env(spec.rig, cameras=spec.cameras, height=spec.height, width=spec.width,
                              episode_len=spec.episode_len)
+    if isinstance(spec, GymAlohaSpec):
+        return make_gym_aloha_env(spec)
     from alohakit.sim import make_env
 
     return make_env(spec, control="joint")

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from alohakit.evaluate import RigSpec, evaluate
+from alohakit.gym_aloha_env import GymAlohaSpec
 from alohakit.metrics import Rollout
 from alohakit.policies.baselines.registry import check_inference_mode
 from alohakit.protocol import plan_rollouts, recorded, time_policy, validation_rollout_seeds
@@ -20,6 +21,8 @@ from alohakit.sim.spec import SimSpec
 
 #: Camera size of the videos of a policy that reads no camera.
 DEFAULT_VIDEO_SIZE = (240, 320)
+#: ``alohakit eval --env``: alohakit's sim, or gym-aloha's own env (LeRobot's evaluations).
+SIM_ENVS = ("alohakit", "gym-aloha")
 
 
 def mode_name(temporal_ensemble: float | None, query_every: int | None, overlap: bool = False) -> str:
@@ -79,12 +82,16 @@ def _pick_task(run_dir, task: str | None, data_task: str | None, rig: str | None
 
 
 def _env_spec(act, task: str, image_size: tuple[int, int], video_size: tuple[int, int], episode_len: int,
-              rig: str | None) -> SimSpec | RigSpec:
+              rig: str | None, env: str = "alohakit") -> SimSpec | GymAlohaSpec | RigSpec:
     """The env of the rollouts: the policy's cameras at the recorded size (the policy then
     resizes exactly as the dataset did), or only the video's camera size without cameras."""
     height, width = image_size if act.cameras else video_size
     if rig is not None:
         return RigSpec(rig, act.cameras, height, width, episode_len)
+    if env == "gym-aloha":  # renders at its one size: a camera-less policy's videos too
+        return GymAlohaSpec(task, act.cameras, *(image_size if act.cameras else (480, 640)), episode_len)
+    if env not in SIM_ENVS:
+        raise ValueError(f"unknown env {env!r}; valid: {', '.join(SIM_ENVS)}")
     return SimSpec(task, act.cameras, height, width, episode_len=episode_len)
 
 
@@ -97,7 +104,7 @@ def run_eval(
     videos: int = 1, video_size: tuple[int, int] = DEFAULT_VIDEO_SIZE, workers: int = 1,
     out: str | os.PathLike | None = None, episode_len: int | None = None, render: str | None = None,
     device: str = "cpu", precision: str = "fp32",
-    rig: str | None = None,
+    rig: str | None = None, env: str = "alohakit",
     progress: Callable[[Rollout], None] | None = None, judge: Callable[[Rollout], bool] | None = None,
     overlap: bool = False, overlap_delay: int | None = None,
 ) -> dict[str, Any]:
@@ -105,7 +112,7 @@ def run_eval(
     videos in a folder of the same name).
 
     ``progress`` and ``judge`` are those of `alohakit.evaluate.evaluate`; on the robot
-    (``rig``), ``judge`` gives the operator's verdict.
+    (``rig``), ``judge`` gives the operator's verdict. ``env``: a name of SIM_ENVS.
 
     ``seed_set`` "test" (seeds from 100_000, what is reported) or "validation" (from 200_000, to
     choose on; `mode_selection` records such a choice); ``timing`` adds a deployment timing
@@ -120,21 +127,22 @@ def run_eval(
     # size, render mode and length from the training episodes; seeds of the seed set
     setting, episode_len, render, seeds = plan_rollouts(run, run_dir, episode_len, render, rig, seed, seed_set, episodes)
     task, data_size = _pick_task(run_dir, task, setting.task, rig), setting.image_size
-    spec = _env_spec(run.config, task, data_size or run.config.image_size, video_size, episode_len, rig)
+    spec = _env_spec(run.config, task, data_size or run.config.image_size, video_size, episode_len, rig, env)
     spec = dataclasses.replace(spec, render=render) if isinstance(spec, SimSpec) else spec
     cams, (height, width) = spec.cameras, (spec.height, spec.width)
     factory = _policy_factory(run, run_dir, checkpoint, temporal_ensemble, query_every, device, precision,
                               overlap, overlap_delay)
     chunk_size = getattr(run.config, "chunk_size", None)  # None: one action per step (BeT, RT-1): mode "step"
     mode = "step" if chunk_size is None else mode_name(temporal_ensemble, query_every, overlap)
-    out = Path(out) if out is not None else Path(run_dir) / eval_results_name(checkpoint, mode)
+    out = Path(out) if out is not None else Path(run_dir) / eval_results_name(checkpoint, mode, env)
     rollouts = evaluate(factory, spec, seeds, workers=workers, video_dir=out.with_suffix("") if videos else None,
                         videos=videos, progress=progress, judge=judge)
     settings = {
         "run": str(run_dir), "checkpoint": checkpoint, "mode": mode, "temporal_ensemble_m": temporal_ensemble,
         "query_every": query_every, "chunk_size": chunk_size, "seeds": [seeds[0], seeds[-1]],
         "episode_len": episode_len, "cameras": list(cams), "image_size": [height, width], "workers": workers,
-        "render": render if isinstance(spec, SimSpec) else None, "recorded_setting_from": setting.source,
+        "render": render if isinstance(spec, SimSpec) else None, "env": None if rig else env,
+        "recorded_setting_from": setting.source,
         "device": device, "precision": precision, "rig": rig, "overlap": overlap, "overlap_delay": overlap_delay,
     }
     settings.update(seed_set=seed_set, selection=_selection(run, checkpoint, mode_selection))

@@ -7,7 +7,7 @@ import os
 
 from alohakit.devices import DEVICES
 from alohakit.evaluate import DEFAULT_EVAL_SEED
-from alohakit.evaluate_run import DEFAULT_VIDEO_SIZE, format_summary, rollout_line, run_eval
+from alohakit.evaluate_run import DEFAULT_VIDEO_SIZE, SIM_ENVS, format_summary, rollout_line, run_eval
 from alohakit.policies.config import PRECISIONS
 from alohakit.sim.render import RENDER_MODES
 from alohakit.sim.suite import TASK_NAMES
@@ -51,6 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overlap-delay", type=int, metavar="D",
                         help="with --overlap: planned steps from an observation to the use of its chunk "
                         "(default: the steps the rollout's first chunk took)")
+    parser.add_argument("--env", choices=SIM_ENVS, default="alohakit",
+                        help="the sim to roll out in: alohakit's, or gym-aloha's own env (their physics, "
+                        "reset, top camera and success, as in LeRobot's evaluations; 480x640 top camera only)")
     parser.add_argument("--rig", metavar="FILE",
                         help="roll out on the real robot of this rig file instead of the sim (serial; "
                         "the robot paces itself at 50 Hz; the robot has no reward, so you are asked after "
@@ -117,7 +120,7 @@ def _run(args: argparse.Namespace) -> int:
         args.run, task=args.task, episodes=args.episodes, seed=args.seed, checkpoint=args.checkpoint,
         temporal_ensemble=args.temporal_ensemble, query_every=args.query_every, videos=args.videos,
         video_size=video_size, workers=args.workers, out=args.out, episode_len=args.episode_len, render=args.render,
-        device=args.device, precision=args.precision, rig=args.rig, progress=progress,
+        device=args.device, precision=args.precision, rig=args.rig, env=args.env, progress=progress,
         judge=judge if args.rig is not None else None, overlap=args.overlap, overlap_delay=args.overlap_delay,
     )
     print(format_summary(results))
