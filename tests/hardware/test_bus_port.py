@@ -37,6 +37,7 @@ def test_a_latency_timer_that_cannot_be_lowered_is_refused_with_the_udev_rule(tm
         with pytest.raises(UsbLatencyError, match=r'ATTR\{device/latency_timer\}="1"') as info:
             DynamixelBus(emu.port, sysfs_root=tmp_path).open()
         assert isinstance(info.value, ConnectionError) and "16 ms" in str(info.value)
+        assert "alohakit setup --rig FILE --write" in str(info.value)  # the verb that writes the rules
         # allowed: the timeouts cover the 16 ms the replies wait (the 10 ms default alone would not)
         with DynamixelBus(emu.port, sysfs_root=tmp_path, allow_slow_usb=True, retries=0) as bus:
             assert bus.latency_ms == 16

@@ -10,7 +10,8 @@ length checked against its request.
   :func:`ensure_low_latency` resolves the port (a udev symlink) to its ttyUSB, reads the
   timer, lowers it to 1 ms where it can (writing the file, which needs root, or pyserial's
   ``set_low_latency_mode``, https://pyserial.readthedocs.io/en/latest/pyserial_api.html),
-  and otherwise refuses with the udev line that sets it at every plug-in.
+  and otherwise refuses naming ``alohakit setup --rig FILE --write`` (which writes the udev
+  rules) and the udev line that sets it at every plug-in.
 * Timeouts: a reply is waited for its wire time + the latency timer + the bus's
   ``timeout_ms``, never less than the adapter can deliver.
 * Stale input: dynamixel-sdk's ``clearPort()`` only flushed the output before 4.0.5
@@ -105,7 +106,9 @@ def ensure_low_latency(port: str, sysfs_root=None, ser=None, allow_slow: bool = 
         log.info("%s: USB latency timer lowered to %d ms", port, ms)
         return float(ms)
     message = (f"{port}: the USB adapter's latency timer is {ms} ms ({path}); every motor reply waits "
-               f"that long, too slow for 50 Hz. Fix it for good with the udev rule\n  {UDEV_LATENCY_RULE}\n"
+               f"that long, too slow for 50 Hz. Fix it for good with `sudo alohakit setup --rig FILE --write` "
+               f"(writes every port's rule, 1 ms included, and reloads udev; without --write it prints them "
+               f"and how to read the serials), or by hand with the udev rule\n  {UDEV_LATENCY_RULE}\n"
                "in /etc/udev/rules.d/99-alohakit.rules (then `sudo udevadm control --reload-rules && "
                f"sudo udevadm trigger`), or now with `echo 1 | sudo tee {path}`")
     if not allow_slow:
