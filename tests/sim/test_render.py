@@ -79,3 +79,17 @@ def test_backend_choice_follows_mujoco_gl(monkeypatch):
     assert render._backend_candidates() == ("osmesa",)
     monkeypatch.delenv("MUJOCO_GL")
     assert render._backend_candidates() == ("egl", "osmesa")
+
+
+def test_a_process_that_renders_can_then_import_torchvision():
+    # Mesa's llvmpipe then triton's LLVM in one process segfaulted (torchvision imports
+    # triton through torch._dynamo); the renderer loads triton first. A subprocess, since
+    # this test process has usually imported torch already.
+    import subprocess
+    import sys
+
+    script = ("from alohakit.sim import SimSpec, make_env\n"
+              "env = make_env(SimSpec('transfer_cube', height=24, width=32)); env.reset(seed=0); env.close()\n"
+              "import torchvision\n")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]

@@ -8,8 +8,10 @@ exactly those off and nothing else (same lights, same materials, same cameras).
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import logging
 import os
+import sys
 import weakref
 
 import mujoco
@@ -33,6 +35,21 @@ def _backend_candidates() -> tuple[str, ...]:
     return _HEADLESS_BACKENDS
 
 
+def _load_triton_before_mesa() -> None:
+    """Mesa's software renderer (llvmpipe, behind EGL and OSMesa here) and triton's
+    ``libtriton`` each bring their own LLVM. Loaded in the order Mesa, then triton, the
+    process dies with a segmentation fault when torch later imports triton (torchvision
+    does, through torch._dynamo), so a script that renders and then trains crashes. Loaded
+    in the other order both work, so triton, where installed (torch's CUDA wheels pull it
+    in), is loaded before the first GL context."""
+    if "triton" in sys.modules or importlib.util.find_spec("triton") is None:
+        return
+    try:
+        importlib.import_module("triton")
+    except Exception as error:  # noqa: BLE001 - a broken triton is torch's problem, not the renderer's
+        logger.debug("triton did not import (%s); rendering goes on", error)
+
+
 def create_gl_context(width: int, height: int):
     """An OpenGL context made current on this thread: the backend MUJOCO_GL names, else
     the first of EGL and OSMesa that works.
@@ -41,6 +58,8 @@ def create_gl_context(width: int, height: int):
         RuntimeError: no backend could create a context; the message lists each failure.
     """
     global _working_backend
+    if _working_backend is None:
+        _load_triton_before_mesa()
     candidates = (_working_backend,) if _working_backend else _backend_candidates()
     failures = []
     for name in candidates:
