@@ -143,3 +143,27 @@ def test_watchdog_stops_a_quiet_host_and_is_rearmed(guarded_rig):
         assert g.rearmed == 1
         assert emu.register(1, "Bus_Watchdog") == 5
         assert emu.register(1, "Goal_Position") == radians_to_ticks(0.05, 1, 0.0)
+
+
+def test_a_leader_crossing_pi_gives_a_continuous_action_and_a_short_follower_move(guarded_rig):
+    # forearm_roll (3) and wrist_rotate (5) turn a full circle: just past +pi the leader reads
+    # about -pi. The recorded action must not jump by 2 pi, nor the follower turn the long way.
+    with guarded_rig(operator=False, gravity=False) as (rig, emus, leaders, followers):
+        near = np.array([0, 0, 0, 3.10, 0, 3.10, 0.0])
+        _place(emus["leader_left"], leaders[0].arm, near)
+        _place(emus["follower_left"], followers[0].arm, near)  # before the opening, which holds it there
+        _start(leaders, followers)
+        tele = Teleop(leaders, followers)
+        first = tele.step()
+        assert first.action[3] == pytest.approx(3.10, abs=2e-3)
+        past = np.array([0, 0, 0, -3.10, 0, -3.10, 0.0])  # 0.08 rad past +pi, read the other side
+        _place(emus["leader_left"], leaders[0].arm, past)
+        second = tele.step()
+        unwrapped = 2 * np.pi - 3.10
+        for j in (3, 5):
+            assert second.action[j] == pytest.approx(unwrapped, abs=2e-3)  # continuous, not -3.10
+            # the follower goes the short way and stops at its +pi limit, not back round to -3.10
+            assert second.sent[j] == pytest.approx(followers[0].clamp.upper[j], abs=1e-6)
+        _place(emus["leader_left"], leaders[0].arm, near)  # and back: no jump the other way either
+        third = tele.step()
+        assert third.action[3] == pytest.approx(3.10, abs=2e-3) and third.action[5] == pytest.approx(3.10, abs=2e-3)

@@ -5,6 +5,11 @@ joint angles one to one and the gripper as a normalized leader joint angle, as
 get_action in the original aloha's aloha_scripts/record_episodes.py), and sends the followers the leader joints plus the gripper mapped
 through the two calibrations, every goal through the safety clamps. The deadline loop
 (hardware/loop.py) schedules each cycle from the start time.
+
+A leader's forearm_roll and wrist_rotate turn a full circle and read about -pi just past
++pi: each cycle takes their angle nearest the previous cycle's (``unwrap``), so the recorded
+action stays continuous instead of jumping by 2 pi; the follower goal then goes the short
+way through the clamps' own re-expression (safety.short_way).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import numpy as np
 from alohakit.hardware.bus_threads import BusThreads
 from alohakit.hardware.loop import DeadlineLoop, LoopSummary
 from alohakit.hardware.rig import ArmSpec
-from alohakit.hardware.safety import ClampCounts, GuardedArm
+from alohakit.hardware.safety import TURNING_JOINTS, ClampCounts, GuardedArm, short_way
 from alohakit.robot import FPS, leader_to_follower_gripper_joint
 
 log = logging.getLogger(__name__)
@@ -56,6 +61,16 @@ def follower_goal(leader: ArmSpec, follower: ArmSpec, position: np.ndarray) -> n
     return goal
 
 
+def unwrap(spec: ArmSpec, position: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+    """(7,) leader joint angles with each full-turn joint (safety.TURNING_JOINTS) replaced by
+    its equivalent (modulo 2 pi) nearest ``previous`` (the last cycle's unwrapped angles;
+    None on the first cycle: the reading as it is)."""
+    if previous is None:
+        return position
+    turning = np.array([j.name in TURNING_JOINTS for j in spec.joints])  # (7,)
+    return short_way(position, previous, turning)
+
+
 class Teleop:
     """Leaders drive followers, side by side (left first, as in the 14-d layout).
 
@@ -71,6 +86,7 @@ class Teleop:
         self._threads = BusThreads(len(leaders) + len(followers))  # the four buses side by side
         for f in followers:  # report the clamps of this session, not of the ceremony
             f.clamp.counts = ClampCounts()
+        self._leads: list[np.ndarray | None] = [None] * len(leaders)  # last unwrapped leader angles
 
     def step(self) -> TeleopSample:
         """One cycle: read followers and leaders (all buses at once), command followers (both
@@ -78,7 +94,8 @@ class Teleop:
         n = len(self.followers)
         reads = self._threads.map(lambda read: read(), [*(f.read for f in self.followers),
                                                          *(g.arm.read_positions for g in self.leaders)])
-        leads = reads[n:]
+        leads = [unwrap(g.arm.spec, lead, last) for g, lead, last in zip(self.leaders, reads[n:], self._leads)]
+        self._leads = leads
         goals = [follower_goal(g.arm.spec, f.arm.spec, lead) for g, f, lead in zip(self.leaders, self.followers, leads)]
         sent = self._threads.map(lambda fg: fg[0].command(fg[1]), list(zip(self.followers, goals)))
         qpos, qvel, effort = zip(*(f.arm.observe(state) for f, state in zip(self.followers, reads[:n])))
