@@ -240,3 +240,27 @@ inference = ["chunked"]
     capsys.readouterr()
     assert main(["experiment", str(spec), "--out", str(out)]) == 0  # finished: nothing rerun
     assert "1 cells: 1 done" in capsys.readouterr().out
+
+
+def test_table_reads_like_the_papers_table_1():
+    """Rows in the paper's order, per task its three stage columns, scripted | human in each
+    cell whatever order the spec gave the data in."""
+    from alohakit.experiment.aggregate import markdown
+
+    def group(label, task, data, operator, figures):
+        names = {"transfer_cube": ("Touched", "Lifted", "Transfer"), "insertion": ("Grasp", "Contact", "Insert")}[task]
+        return {"label": label, "point": {}, "task": task, "data": data, "operator": operator, "chosen": {},
+                "seeds": [{"seed": 0, "successes": 1, "episodes": 2, "ci95": [0.1, 0.9],
+                           "chosen": {"checkpoint": "best", "mode": "chunked"}}],
+                "stages": {n: {"mean": v, "std": 0.0} for n, v in zip(names, figures)}}
+
+    gs = [group("ACT", "insertion", "ins_h", "human", (76, 66, 20)), group("ACT", "transfer_cube", "tc_h", "human", (82, 60, 50)),
+          group("ACT", "transfer_cube", "tc_s", "scripted", (97, 90, 86)), group("ACT", "insertion", "ins_s", "scripted", (93, 90, 32)),
+          group("BeT", "transfer_cube", "tc_s", "scripted", (60, 51, 27))]
+    table = markdown("t", gs, [])
+    assert ("| method | Cube Transfer: Touched | Cube Transfer: Lifted | Cube Transfer: Transfer | "
+            "Bimanual Insertion: Grasp | Bimanual Insertion: Contact | Bimanual Insertion: Insert |") in table
+    assert "| BeT | 60 \\| – | 51 \\| – | 27 \\| – | – \\| – | – \\| – | – \\| – |" in table
+    assert "| ACT | 97 \\| 82 | 90 \\| 60 | 86 \\| 50 | 93 \\| 76 | 90 \\| 66 | 32 \\| 20 |" in table
+    assert table.index("| BeT |") < table.index("| ACT |")
+    assert "Cube Transfer: tc_s (scripted) | tc_h (human)" in table

@@ -50,6 +50,12 @@ def groups(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+#: the paper's Table 1: its rows in order (any other label after them) and its task titles.
+_PAPER_ROWS = ("BC-ConvMLP", "BeT", "RT-1", "VINN", "ACT")
+_TASK_TITLES = {"transfer_cube": "Cube Transfer", "insertion": "Bimanual Insertion"}
+_OPERATOR_ORDER = {"scripted": 0, "human": 1}
+
+
 def _fmt(mean: float, std: float, n: int) -> str:
     return f"{mean:.0f}" if n < 2 else f"{mean:.0f} ± {std:.0f}"
 
@@ -63,16 +69,25 @@ def markdown(title: str, gs: list[dict[str, Any]], failed: list[dict[str, Any]])
     """The Table 1 layout, then the per-seed intervals, then the failed cells."""
     from alohakit.sim.suite import SUITE
 
-    tasks = list(dict.fromkeys(g["task"] for g in gs))
-    datas = {t: list(dict.fromkeys(g["data"] for g in gs if g["task"] == t)) for t in tasks}
-    rows = list(dict.fromkeys(_row_label(g) for g in gs))
+    tasks = sorted(dict.fromkeys(g["task"] for g in gs), key=lambda t: (t not in SUITE, list(SUITE).index(t)
+                                                                           if t in SUITE else 0))
+    operator = {(g["task"], g["data"]): g["operator"] for g in gs}
+    # scripted | human, as the paper's cells; a data folder of no known operator after them
+    datas = {t: sorted(dict.fromkeys(g["data"] for g in gs if g["task"] == t),
+                       key=lambda d: _OPERATOR_ORDER.get(operator[(t, d)], len(_OPERATOR_ORDER))) for t in tasks}
+    rows = sorted(dict.fromkeys(_row_label(g) for g in gs),
+                  key=lambda r: next((i for i, name in enumerate(_PAPER_ROWS) if r.split(" (")[0] == name),
+                                     len(_PAPER_ROWS)))
     header, rule = ["method"], ["---"]
     for t in tasks:
         for stage, _ in SUITE[t].milestones:
-            header.append(f"{t}: {stage}")
+            header.append(f"{_TASK_TITLES.get(t, t)}: {stage}")
             rule.append("---:")
+    def reads(t: str) -> str:
+        return " | ".join(f"{d} ({operator[(t, d)]})" if operator[(t, d)] else d for d in datas[t])
+
     lines = [f"# {title}", "", "Test success (%) per stage, mean ± std over training seeds; each task's cells "
-             "read " + "; ".join(f"{t}: {' | '.join(datas[t])}" for t in tasks) + ".", "",
+             "read " + "; ".join(f"{_TASK_TITLES.get(t, t)}: {reads(t)}" for t in tasks) + ".", "",
              "| " + " | ".join(header) + " |", "| " + " | ".join(rule) + " |"]
     for row in rows:
         cells = [row]
