@@ -14,7 +14,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "alohakit"
 #: component -> layer; a component is a top-level module or sub-package of alohakit.
 #: The same table, as a picture, is in docs/ARCHITECTURE.md.
 LAYERS: dict[str, int] = {
-    "__init__": 0, "robot": 0, "memory": 0, "devices": 0, "weights": 0,
+    "__init__": 0, "robot": 0, "memory": 0, "devices": 0, "weights": 0, "hub": 0,
     "data": 1, "sim": 1, "gym_aloha_env": 1,
     "policies": 2, "hardware": 2, "scripted": 2,
     "metrics": 3, "checkpoint": 3, "plots": 3, "process_group": 3, "train_config": 3,

@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "BYOL stage's (vinn, bet)")
     parser.add_argument("--data", help="folder of ACT-format episode_*.hdf5 files (with --resume: "
                         "default the run's own)")
+    parser.add_argument("--from-hub", metavar="REPO_ID", help="instead of --data: a LeRobot dataset on the Hugging "
+                        "Face Hub, ORG/NAME[@REVISION], downloaded once into the hub cache (HF_HUB_OFFLINE=1: the "
+                        "cache only)")
     parser.add_argument("--out", required=True, help="run directory for config, stats, checkpoints, logs")
     parser.add_argument("--steps", type=int, help="total gradient steps (with --resume: the total to reach, "
                         "counting the steps already done); required but for vinn, which takes none (its "
@@ -197,10 +200,21 @@ def _train_config(args: argparse.Namespace, stored) -> TrainConfig:
     )
 
 
+def _data_from_hub(args: argparse.Namespace) -> None:
+    """--from-hub REPO_ID: --data becomes the repository's folder in the hub cache."""
+    if args.from_hub is not None:
+        if args.data is not None:
+            raise ValueError("give --data or --from-hub REPO_ID, not both")
+        from alohakit.hub import snapshot
+
+        args.data = str(snapshot(args.from_hub, "dataset"))
+
+
 def run(args: argparse.Namespace) -> int:
     import logging
 
     _check(args)
+    _data_from_hub(args)
     from alohakit.checkpoint import load_run
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
