@@ -73,11 +73,20 @@ def test_the_grid_is_sweeps_times_seeds(tmp_path):
     ('\n[[cell]]\ndata = "cube"\npolicy = "bet"\n', '[[cell]] 3, key "preset": bet has the presets cpu, paper'),
     ('\n[data.h]\ntask = "insertion"\noperator = "robot"\n', '[data.h], key "operator": must be one of'),
     ('\n[[cell]]\nname = "act"\ndata = "cube"\n', "appear twice"),
+    ('\n[[cell]]\ndata = "cube"\nsplit_seed = 100002\n', '[[cell]] 3, key "split_seed": validation seeds 100002..100003 overlap'),
 ])
 def test_bad_specs_name_the_table_and_key(tmp_path, change, message):
     with pytest.raises(SpecError) as error:
         load_spec(write(tmp_path, SPEC + change))
     assert message in str(error.value) and str(tmp_path / "spec.toml") in str(error.value)
+
+
+def test_the_test_seeds_are_the_protocols_test_set():
+    from alohakit.evaluate import DEFAULT_EVAL_SEED
+    from alohakit.experiment.spec import DEFAULTS, TEST_SEED
+    from alohakit.train_config import VALIDATION_ROLLOUT_SEED
+
+    assert TEST_SEED == DEFAULT_EVAL_SEED and DEFAULTS["split_seed"] == VALIDATION_ROLLOUT_SEED
 
 
 def test_impossible_budget_and_unknown_top_key():
@@ -119,9 +128,11 @@ FAKE_SUCCESS = {("act", 0): 4, ("act", 1): 2, ("k__chunk_size=10", 0): 1, ("k__c
                 ("k", 0): 1, ("k", 1): 1}
 
 
-def fake_evaluate(cell, run_dir, checkpoint, mode, seed, episodes, out, episode_len):
-    _log(Path(run_dir).parents[2], {"eval": cell.id, "checkpoint": checkpoint, "mode": mode, "seed": seed})
-    if seed < 500_000:  # validation
+def fake_evaluate(cell, run_dir, checkpoint, mode, seed, episodes, out, episode_len, seed_set, selection):
+    _log(Path(run_dir).parents[2], {"eval": cell.id, "checkpoint": checkpoint, "mode": mode, "seed": seed,
+                                    "seed_set": seed_set, "selection": selection})
+    assert (seed_set == "validation") == (selection is None)
+    if seed_set == "validation":
         k = int(mode == "te0.01" and cell.seed == 1) + int(checkpoint == "last")
     else:
         k = FAKE_SUCCESS[(cell.group, cell.seed)]
@@ -155,7 +166,11 @@ def test_crash_is_reported_others_complete_and_a_rerun_skips_finished_cells(tmp_
     assert {(r["seed"], r["chosen"]["checkpoint"], r["chosen"]["mode"]) for r in done} == {
         (0, "last", "chunked"), (1, "last", "te0.01")}
     evals = [c for c in calls(out) if "eval" in c]
-    assert len(evals) == 6 * (4 + 1) and {c["seed"] for c in evals} == {100_000, 600_000}
+    assert len(evals) == 6 * (4 + 1) and {(c["seed"], c["seed_set"]) for c in evals} == {
+        (200_000, "validation"), (100_000, "test")}  # the protocol's two sets, as alohakit eval's
+    test = next(c for c in evals if c["seed_set"] == "test" and c["eval"] == "act__seed1")
+    assert test["selection"]["on"] == "validation rollouts, seeds 200000..200001"
+    assert test["selection"]["chosen"] == {"checkpoint": "last", "mode": "te0.01"}
 
     first = len(calls(out))
     run_grid(spec, out, FAKE, log=lambda line: None)
@@ -236,6 +251,11 @@ inference = ["chunked"]
     result = json.loads((out / "cells" / "act-transfer_cube-cube__seed0" / "result.json").read_text())
     assert result["test"]["episodes"] == 1 and result["episode_len"] == 30 and result["chosen"] == {"checkpoint": "best", "mode": "chunked"}
     assert len(list((out / "data" / "cube").glob("episode_*.hdf5"))) == 2
+    cell = out / "cells" / "act-transfer_cube-cube__seed0"
+    val = json.loads((cell / "val" / "best_chunked.json").read_text())["settings"]
+    test = json.loads((cell / "test.json").read_text())["settings"]
+    assert val["seed_set"] == "validation" and test["seed_set"] == "test"
+    assert test["selection"]["mode"]["on"] == "validation rollouts, seeds 200000..200000"
     assert "| ACT |" in (out / "results.md").read_text()
     capsys.readouterr()
     assert main(["experiment", str(spec), "--out", str(out)]) == 0  # finished: nothing rerun

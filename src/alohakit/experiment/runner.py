@@ -9,9 +9,11 @@ first, so a rerun after Ctrl-C or a crash continues where the cell stopped, its 
 with ``resume=True``.
 
 The protocol: training episodes (the data), validation rollouts (seeds from the cell's
-split_seed) choose the checkpoint and inference mode, and test rollouts (seeds from
-split_seed + TEST_SEED_OFFSET) of that choice only are the reported figures. The selection
-is done here, on `alohakit.evaluate_run.run_eval`'s ``seed``/``episodes``/``out``.
+split_seed, default the protocol's validation set from 200000) choose the checkpoint and
+inference mode, and test rollouts of that choice only (the protocol's test set, seeds from
+`TEST_SEED` = 100000, as ``alohakit eval`` reports) are the figures. The selection is done
+here, on `alohakit.evaluate_run.run_eval`'s ``seed``/``seed_set``/``episodes``/``out``; the
+test results JSON records it (settings.selection.mode).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from alohakit.experiment.spec import TEST_SEED_OFFSET, Cell, DataSource, Spec, parse_mode
+from alohakit.experiment.spec import TEST_SEED, Cell, DataSource, Spec, parse_mode
 
 #: steps of the short first run that measures a minutes budget's step rate.
 PROBE_STEPS = 20
@@ -39,7 +41,9 @@ class Backend:
 
     record(out_dir, recipe) records a recipe's folder (resumable); train(cell, data_dir,
     run_dir, steps, resume) trains; evaluate(cell, run_dir, checkpoint, mode, seed,
-    episodes, out, episode_len) evaluates and returns the results dict (as run_eval)."""
+    episodes, out, episode_len, seed_set, selection) evaluates and returns the results dict
+    (as run_eval); seed_set is "validation" or "test", selection (test only) what was
+    chosen on which seeds."""
 
     record: Callable[..., Any]
     train: Callable[..., Any]
@@ -85,15 +89,19 @@ def run_cell(cell: Cell, out: Path, backend: Backend) -> dict[str, Any]:
         for mode in cell.inference:
             path = where / "val" / f"{checkpoint}_{mode}.json"
             res = _read(path) if path.exists() else backend.evaluate(
-                cell, str(run), checkpoint, mode, cell.split_seed, cell.val_rollouts, str(path), episode_len)
+                cell, str(run), checkpoint, mode, cell.split_seed, cell.val_rollouts, str(path), episode_len,
+                "validation", None)
             candidates.append({"checkpoint": checkpoint, "mode": mode, "success_rate": res["success_rate"],
                                "mean_return": res["mean_return"]})
     # highest validation success, then return; ties keep the spec's order
     pick = max(candidates, key=lambda c: (c["success_rate"], c["mean_return"], -candidates.index(c)))
     test_path = where / "test.json"
+    selection = {"chosen_by": "validation success, then mean return (experiment: checkpoint x inference mode)",
+                 "on": f"validation rollouts, seeds {cell.split_seed}..{cell.split_seed + cell.val_rollouts - 1}",
+                 "chosen": {"checkpoint": pick["checkpoint"], "mode": pick["mode"]}}
     test = _read(test_path) if test_path.exists() else backend.evaluate(
-        cell, str(run), pick["checkpoint"], pick["mode"], cell.split_seed + TEST_SEED_OFFSET, cell.test_rollouts,
-        str(test_path), episode_len)
+        cell, str(run), pick["checkpoint"], pick["mode"], TEST_SEED, cell.test_rollouts,
+        str(test_path), episode_len, "test", selection)
     result = {
         "cell": cell.id, "group": cell.group, "name": cell.name, "label": cell.label, "index": cell.index,
         "point": cell.point, "seed": cell.seed, "policy": cell.policy, "task": cell.task, "data": cell.data.name,
@@ -256,11 +264,14 @@ def library_train(cell: Cell, data: str, run_dir: str, steps: int, resume: bool)
 
 
 def library_evaluate(cell: Cell, run_dir: str, checkpoint: str, mode: str, seed: int, episodes: int, out: str,
-                     episode_len: int | None) -> dict[str, Any]:
+                     episode_len: int | None, seed_set: str = "test",
+                     selection: dict[str, Any] | None = None) -> dict[str, Any]:
     from alohakit.evaluate_run import run_eval
 
     temporal_ensemble, query_every = parse_mode(mode)
-    return run_eval(run_dir, task=cell.task, episodes=episodes, seed=seed, checkpoint=checkpoint,
+    # the deployment timing rollout only with the reported figures
+    return run_eval(run_dir, task=cell.task, episodes=episodes, seed=seed, seed_set=seed_set,
+                    timing=seed_set == "test", mode_selection=selection, checkpoint=checkpoint,
                     temporal_ensemble=temporal_ensemble, query_every=query_every, videos=0,
                     workers=cell.eval_workers, out=out, episode_len=episode_len)
 

@@ -26,6 +26,7 @@ from alohakit.policies.baselines.registry import BASELINES, BYOL_STAGE, CHUNKED
 from alohakit.policies.config import PRESETS, make_config
 from alohakit.sim.spec import SIM_CAMERAS
 from alohakit.sim.suite import TASK_NAMES
+from alohakit.train_config import VALIDATION_ROLLOUT_SEED
 
 POLICIES = ("act", *BASELINES)
 OPERATORS = ("scripted", "human")
@@ -49,7 +50,8 @@ CELL_KEYS = {
     "inference": "candidate inference modes: chunked, te<m> (e.g. te0.01), every<n>, step",
     "val_rollouts": "validation rollouts per candidate (choose checkpoint and mode)",
     "test_rollouts": "test rollouts of the chosen candidate (the reported figures)",
-    "split_seed": "first validation rollout seed; test seeds start split_seed + 500000",
+    "split_seed": "first validation rollout seed (default 200000, the protocol's validation set); the test "
+                  "rollouts are the protocol's test set, seeds from 100000",
     "episode_len": "rollout length (default: the data's; run_eval refuses one that differs from it)",
     "device": "training device (auto, cpu, cuda, mps)",
     "eval_workers": "rollout worker processes per cell (default 1)",
@@ -58,10 +60,11 @@ DATA_DIR_KEYS = ("dir", "task")
 RECIPE_KEYS = ("task", "operator", "episodes", "seed", "cameras", "size", "render", "episode_len", "keep_failed")
 DEFAULTS: dict[str, Any] = {
     "preset": "cpu", "set": {}, "byol": {}, "sweep": {}, "seeds": [0], "checkpoints": ["best"],
-    "val_rollouts": 10, "test_rollouts": 50, "split_seed": 100_000, "device": "auto", "eval_workers": 1,
+    "val_rollouts": 10, "test_rollouts": 50, "split_seed": VALIDATION_ROLLOUT_SEED, "device": "auto", "eval_workers": 1,
 }
-#: test rollout seeds start this far above the validation ones.
-TEST_SEED_OFFSET = 500_000
+#: first test rollout seed: the protocol's test set (alohakit.evaluate.DEFAULT_EVAL_SEED, what
+#: ``alohakit eval`` reports on; a test checks they agree), apart from the validation set.
+TEST_SEED = 100_000
 
 
 class SpecError(ValueError):
@@ -260,6 +263,10 @@ def _cells(s: dict[str, Any], point: dict[str, Any], index: int, data: dict[str,
     for key, low in (("split_seed", 0), ("episode_len", 1), ("val_every", 1)):
         if s.get(key) is not None and not _int(s[key], low):
             raise fail(key, f"must be an integer >= {low}, got {s[key]!r}")
+    if s["split_seed"] < TEST_SEED + s["test_rollouts"] and TEST_SEED < s["split_seed"] + s["val_rollouts"]:
+        raise fail("split_seed", f"validation seeds {s['split_seed']}..{s['split_seed'] + s['val_rollouts'] - 1} "
+                   f"overlap the test seeds {TEST_SEED}..{TEST_SEED + s['test_rollouts'] - 1}; choose on seeds "
+                   "apart from the reported ones (the default is 200000)")
     name = str(s.get("name") or f"{policy}-{task}-{source.name}")
     base = _slug(name + "".join(f"__{k}={_text(v)}" for k, v in point.items()))
     return [
