@@ -32,19 +32,6 @@ class HoldPolicy:
         return HOLD.copy()
 
 
-# First: the fixture trains, and torch then imports triton, which segfaults in a process
-# that has already loaded EGL (``MUJOCO_GL=egl python -c "import mujoco, dm_control.mujoco;
-# import triton"`` exits 139 here); the tests below render.
-def test_eval_env_gym_aloha_evaluates_a_run(tiny_run, tmp_path):  # noqa: F811
-    from alohakit.cli import main
-
-    argv = ["eval", "--run", str(tiny_run), "--env", "gym-aloha", "--episodes", "2", "--workers", "1", "--videos", "0"]
-    assert main(argv) == 0
-    results = json.loads((tiny_run / "eval_best_chunked_gym-aloha.json").read_text())
-    assert results["settings"]["env"] == "gym-aloha"
-    assert [r["steps"] for r in results["rollouts"]] == [EPISODE_LEN, EPISODE_LEN]  # the recorded length
-
-
 @pytest.mark.parametrize("spec", [SimSpec("transfer_cube", cameras=("top",), episode_len=20),
                                   GymAlohaSpec("transfer_cube", cameras=("top",), episode_len=20)],
                          ids=["alohakit", "gym-aloha"])
@@ -90,3 +77,15 @@ def test_gym_aloha_spec_refuses_what_their_env_cannot_give():
         GymAlohaSpec("transfer_cube", height=240, width=320)
     with pytest.raises(ValueError, match="no task"):
         GymAlohaSpec("stack")
+
+
+# Last: the fixture trains (torch imports triton) after the tests above rendered through
+# dm_control, the order that segfaulted before the env loaded triton first.
+def test_eval_env_gym_aloha_evaluates_a_run(tiny_run, tmp_path):  # noqa: F811
+    from alohakit.cli import main
+
+    argv = ["eval", "--run", str(tiny_run), "--env", "gym-aloha", "--episodes", "2", "--workers", "1", "--videos", "0"]
+    assert main(argv) == 0
+    results = json.loads((tiny_run / "eval_best_chunked_gym-aloha.json").read_text())
+    assert results["settings"]["env"] == "gym-aloha"
+    assert [r["steps"] for r in results["rollouts"]] == [EPISODE_LEN, EPISODE_LEN]  # the recorded length

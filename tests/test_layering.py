@@ -15,8 +15,8 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "alohakit"
 #: The same table, as a picture, is in docs/ARCHITECTURE.md.
 LAYERS: dict[str, int] = {
     "__init__": 0, "robot": 0, "memory": 0, "devices": 0, "weights": 0, "hub": 0,
-    "data": 1, "sim": 1, "gym_aloha_env": 1,
-    "policies": 2, "hardware": 2, "scripted": 2,
+    "data": 1, "sim": 1,
+    "policies": 2, "hardware": 2, "scripted": 2, "gym_aloha_env": 2,
     "metrics": 3, "checkpoint": 3, "plots": 3, "process_group": 3, "train_config": 3,
     "train": 4, "evaluate": 4, "record_sim": 4, "lerobot_policy": 4,
     "protocol": 5, "train_baselines": 5,
