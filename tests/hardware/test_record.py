@@ -2,6 +2,8 @@
 with effort, never overwritten, Ctrl-C keeps the earlier ones, redo, and the training
 data pipeline loads them."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -55,14 +57,20 @@ def test_record_by_gestures_never_overwrites_and_loads_for_training(tmp_path, gu
     before = _existing(tmp_path)
     settings = RecordSettings(task="demo", episodes=2, steps=25, out_dir=tmp_path)
     # No keys: the emulated operator's gestures start and keep each episode.
+    said = []
     with guarded_rig() as (rig, emus, leaders, followers), _cameras() as cams:
-        result = record_session(leaders, followers, cams, settings, 200, keys=None)
+        result = record_session(leaders, followers, cams, settings, 200, keys=None, say=said.append)
     assert [p.name for p in result.paths] == ["episode_1.hdf5", "episode_2.hdf5"]
+    # Each episode says, after its rate line, how many steps each camera repeated a frame.
+    reuse = [line for line in said if line.startswith("frames reused: ")]
+    assert len(reuse) == 2 and all("cam_high " in line and "/25 (" in line for line in reuse)
     assert (tmp_path / "episode_0.hdf5").read_bytes() == before
     ep = EpisodeFile(result.paths[0])
     assert ep.length == 25 and ep.effort.shape == (25, 14) and not ep.attrs["sim"]
     assert set(ep.cameras) == set(CAMS) and ep.image("cam_high", 3).shape == (48, 64, 3)
     assert ep.attrs["task"] == "demo" and ep.attrs["mean_rate_hz"] > 0
+    reused = json.loads(ep.attrs["frames_reused"])  # {camera: steps given the previous step's frame}
+    assert set(reused) == set(CAMS) and all(0 <= n < 25 for n in reused.values())
     # The leader moved (puppeteer trajectory) and the action's grippers are normalized.
     assert np.ptp(ep.action[:, 0]) > 0.01 and 0 <= ep.action[:, 6].min() <= ep.action[:, 6].max() <= 1
     # qpos follows the action (teleop): the follower's waist tracks the leader's.

@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _record_real(args, rig, settings, keys):
     cameras = rig_cameras(rig.cameras, tuple(args.cameras) if args.cameras else None,
-                          rig.safety.camera_stale_ms / 1e3, args.height, args.width)
+                          rig.safety.camera_stale_ms / 1e3, args.height, args.width, rig.camera_settings)
     specs = [*rig.pair("leader"), *rig.pair("follower")]
     with open_arms(specs, safety=rig.safety, **bus_options(args)) as arms, cameras:
         guards = [GuardedArm(a, rig.safety) for a in arms]

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from alohakit.hardware.arm import Arm
+from alohakit.hardware.camera_settings import CameraSettings
 from alohakit.hardware.cameras import make_camera
 from alohakit.hardware.dynamixel.bus import DynamixelBus
 from alohakit.hardware.dynamixel.errors import MotorError, describe_hardware_error
@@ -166,10 +167,14 @@ def _stored(spec: ArmSpec, bus: DynamixelBus, current_limit: int, rig_path: str)
                  f"(support the arms)")
 
 
-def check_camera(name: str, device: str, fps: float, seconds: float = CAMERA_SECONDS) -> Check:
-    camera = make_camera(name, device, fps=fps)
+def check_camera(name: str, device: str, fps: float, seconds: float = CAMERA_SECONDS,
+                 settings: CameraSettings | None = None) -> Check:
+    camera = make_camera(name, device, fps=fps, settings=settings)
     try:
-        camera.start()
+        camera.start()  # asks for the rig's camera settings and refuses below half the rate
+    except ConnectionError as e:
+        return Check(f"camera {name}", False, str(e))
+    try:
         time.sleep(seconds / 4)
         first = camera.latest()
         start = time.perf_counter()
@@ -182,12 +187,14 @@ def check_camera(name: str, device: str, fps: float, seconds: float = CAMERA_SEC
         return Check(f"camera {name}", False, f"no frame from {device}: {error or 'check the cable and the path'}")
     rate = (last.index - first.index) / (time.perf_counter() - start)
     ok = rate >= 0.9 * fps
+    notes = "".join(f"; {n}" for n in getattr(camera, "notes", []))  # properties the camera refused
     return Check(f"camera {name}", ok, f"{rate:.1f} fps from {device}"
-                 + ("" if ok else f", below the {fps:g} asked: a USB 2 port or hub, or auto exposure in dim light"))
+                 + ("" if ok else f", below the {fps:g} asked: a USB 2 port or hub, or auto exposure in dim light")
+                 + notes)
 
 
 def run_checks(rig: RigConfig, say: Callable[[str], None] = print, sysfs_root=None, proc_root="/proc",
-               bus_options: dict | None = None, blink_s: float = 0.5, camera_fps: float = 30.0) -> list[Check]:
+               bus_options: dict | None = None, blink_s: float = 0.5, camera_fps: float | None = None) -> list[Check]:
     """Every check, each line passed to ``say`` as soon as it is known."""
     options = bus_options or {}
     checks: list[Check] = []
@@ -212,5 +219,5 @@ def run_checks(rig: RigConfig, say: Callable[[str], None] = print, sysfs_root=No
                                     str(rig.source or "FILE")):
                 add(check)
     for name, device in rig.cameras.items():
-        add(check_camera(name, device, camera_fps))
+        add(check_camera(name, device, camera_fps or rig.camera_settings.fps, settings=rig.camera_settings))
     return checks

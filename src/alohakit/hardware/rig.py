@@ -5,8 +5,8 @@ A rig names its arms (role leader or follower, side left or right), the serial p
 baud rate of each arm's motor chain, every joint's motor IDs (the master first, then its
 shadow motors, which follow the master through Secondary_ID and are never commanded),
 motor model, direction, joint limits and offset, each gripper's calibration (open and
-close as a joint angle and as a finger position), the camera device paths, the safety settings
-and optionally the adapters' and cameras' USB serials. ``load_rig`` validates everything, naming
+close as a joint angle and as a finger position), the cameras (entries and capture settings:
+hardware/camera_settings.py), the safety settings and optionally the adapters' and cameras' USB serials. ``load_rig`` validates everything, naming
 the file and field in each error; ``save_rig`` writes the same layout back (``alohakit calibrate``).
 
 Angles are radians, positions metres; a joint's angle is ``direction * (ticks - 2048) * 2 pi / 4096 + offset``.
@@ -23,6 +23,8 @@ from typing import Any
 
 import tomli_w
 
+from alohakit.hardware.camera_settings import SYNTHETIC_CAMERA as SYNTHETIC_CAMERA  # noqa: F401 (re-exported)
+from alohakit.hardware.camera_settings import CameraSettings, parse_cameras, settings_to_dict
 from alohakit.hardware.dynamixel.registers import BAUD_RATES, CONTROL_TABLES
 from alohakit.robot import ARM_JOINTS, ARMS, GripperCalibration
 
@@ -35,8 +37,6 @@ MOTOR_MODELS = tuple(CONTROL_TABLES)
 BAUDRATES = tuple(BAUD_RATES.values())
 #: Bus_Watchdog counts in units of 20 ms, 1..127 (https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/#bus-watchdog98).
 WATCHDOG_UNIT_MS = 20
-#: The synthetic camera source (hardware/cameras.py) instead of a V4L2 device path.
-SYNTHETIC_CAMERA = "synthetic"
 
 
 class RigError(ValueError):
@@ -150,8 +150,9 @@ class SafetyConfig:
 @dataclass(frozen=True)
 class RigConfig:
     """A whole rig. ``arms`` maps each arm's key to its spec; ``cameras`` camera names to
-    device paths (or ``synthetic``); ``camera_serials`` (optional) camera names to their USB
-    serial numbers, for ``alohakit setup``; ``source`` is the file it was read from."""
+    entries (a device path, ``serial:XXXX`` or ``synthetic``); ``camera_serials`` (optional)
+    camera names to their USB serials, for ``alohakit setup``; ``camera_settings`` what every
+    camera is asked for; ``source`` is the file it was read from."""
 
     name: str
     arms: dict[str, ArmSpec]
@@ -159,6 +160,7 @@ class RigConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     source: Path | None = None
     camera_serials: dict[str, str] = field(default_factory=dict)
+    camera_settings: CameraSettings = field(default_factory=CameraSettings)
 
     def arm(self, role: str, side: str) -> ArmSpec:
         """The arm with this role and side; RigError if the rig has none."""
@@ -326,19 +328,10 @@ def parse_rig(data: dict[str, Any], source: str = "<rig>") -> RigConfig:
         other = seen.setdefault((arm.role, arm.side), key)
         if other != key:
             raise af.error(key, f"is a second {arm.role} on the {arm.side} side (also {other})")
-    cameras = top.get("cameras", dict, {})
-    for cam, device in cameras.items():
-        if not isinstance(device, str) or not device:
-            raise RigError(f"{source}: rig.cameras.{cam} must be a device path or "
-                           f"{SYNTHETIC_CAMERA!r}, got {device!r}")
-    serials = top.get("camera_serials", dict, {})
-    for cam, serial in serials.items():
-        if cam not in cameras or not isinstance(serial, str) or not serial:
-            raise RigError(f"{source}: rig.camera_serials.{cam} must be the serial (a string) of a camera "
-                           f"under [cameras] ({', '.join(cameras) or 'none'}), got {serial!r}")
+    cameras, serials, camera_settings = parse_cameras(top)
     safety = _safety(_Fields(top.get("safety", dict, {}), "rig.safety", source))
     top.finish()
-    return RigConfig(name, arms, dict(cameras), safety, camera_serials=dict(serials))
+    return RigConfig(name, arms, cameras, safety, camera_serials=serials, camera_settings=camera_settings)
 
 
 def load_rig(path: str | Path | None = None) -> RigConfig:
@@ -388,6 +381,8 @@ def rig_to_dict(rig: RigConfig) -> dict[str, Any]:
     s = rig.safety
     safety = {k: getattr(s, k) for k in SafetyConfig.__dataclass_fields__}
     serials = {"camera_serials": dict(rig.camera_serials)} if rig.camera_serials else {}
+    if rig.camera_settings != CameraSettings():
+        serials["camera_settings"] = settings_to_dict(rig.camera_settings)
     return {"name": rig.name, "safety": safety, "cameras": dict(rig.cameras), **serials, "arms": arms}
 
 

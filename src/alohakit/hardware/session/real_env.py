@@ -144,7 +144,8 @@ def make_real_env(rig_path: str | Path | RigConfig, cameras=REAL_CAMERAS, height
     """
     rig = rig_path if isinstance(rig_path, RigConfig) else load_rig(rig_path)
     specs = list(rig.pair("follower"))
-    group = rig_cameras(rig.cameras, tuple(cameras), rig.safety.camera_stale_ms / 1e3, height, width)
+    group = rig_cameras(rig.cameras, tuple(cameras), rig.safety.camera_stale_ms / 1e3, height, width,
+                        rig.camera_settings)
     stack = contextlib.ExitStack()
     try:
         arms = stack.enter_context(open_arms(specs, safety=rig.safety))

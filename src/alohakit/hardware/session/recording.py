@@ -7,7 +7,8 @@ normalized leader gripper angle per arm) and the newest frame of every camera, w
 an ACT-format episode by the same writer as the sim (alohakit.data.hdf5, atomic). After
 each episode the loop-rate diagnosis is shown and the operator keeps it, redoes it or
 stops; an episode whose mean rate fell below the rig's ``min_rate_hz`` is offered for a
-redo first. A follower gripper's overload shutdown does not stop the session: the episode's
+redo first, and after it how many steps each camera handed the previous step's frame (the
+episode attribute ``frames_reused``, JSON {camera: count}). A follower gripper's overload shutdown does not stop the session: the episode's
 ``gripper_fault`` attribute names the arms (empty when none) and the opening reboots the
 gripper before the next one. Ctrl-C, another motor error or a stale camera holds the
 followers and loses at most the episode in progress.
@@ -15,6 +16,7 @@ followers and loses at most the episode in progress.
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Callable
 
@@ -37,6 +39,7 @@ def record_episode(teleop: Teleop, cameras: CameraGroup, steps: int, task: str, 
     builder = EpisodeBuilder(sim=False)
     for g in teleop.followers:
         g.set_watchdog(True)
+    cameras.reset_reuse()
     loop = DeadlineLoop(cycles=steps)
     for _ in loop:
         sample = teleop.step()
@@ -50,9 +53,10 @@ def record_episode(teleop: Teleop, cameras: CameraGroup, steps: int, task: str, 
     faulted = [g.name for g in teleop.followers if g.gripper_fault]
     episode = builder.build({"task": task, "mean_rate_hz": round(summary.rate_hz, 3),
                              "p99_period_ms": round(summary.p99_period_ms, 3), "missed_deadlines": summary.missed,
-                             "gripper_fault": ",".join(faulted)})
+                             "gripper_fault": ",".join(faulted),
+                             "frames_reused": json.dumps(cameras.reused, sort_keys=True)})
     clamps = teleop.clamp_report()
-    report = [f"goals clamped: {clamps}"] if clamps else []
+    report = [cameras.reuse_line(summary.cycles, summary.rate_hz)] + ([f"goals clamped: {clamps}"] if clamps else [])
     if faulted:
         report.append(f"gripper overload on {', '.join(faulted)}: the episode is flagged (attribute gripper_fault); "
                       f"the gripper reboots before the next one")
