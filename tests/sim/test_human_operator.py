@@ -54,6 +54,19 @@ def test_tremor_is_band_limited_at_its_amplitude():
     assert power[outside].sum() < 1e-9 * power.sum()
 
 
+@pytest.mark.parametrize("task,pose", [("transfer_cube", CUBE), ("insertion", PEG_SOCKET)])
+def test_the_hands_steady_for_the_fine_phase(task, pose):
+    """Full tremor in free space, STEADY_SHARE of it from the hand-over / insertion on (at
+    full amplitude the peg missed the hole in 7 of 20 insertions)."""
+    from alohakit.sim.human_operator import LAYOUTS, STEADY_RAMP, STEADY_SHARE
+
+    op = HumanOperator(task, pose, START, 3)
+    steady = LAYOUTS[task].steady
+    assert op.tremor_scale(0) == op.tremor_scale(steady) == 1.0
+    assert op.tremor_scale(steady + STEADY_RAMP / 2) == pytest.approx((1 + STEADY_SHARE) / 2)
+    assert op.tremor_scale(steady + STEADY_RAMP) == op.tremor_scale(10_000) == STEADY_SHARE
+
+
 def test_handover_point_differs_between_the_modes():
     ends = {}
     for seed in range(20):

@@ -21,7 +21,14 @@ Per episode (numpy's default_rng(seed)):
   whole plan fitted into the human episode length (`HUMAN_EPISODE_LEN`: the paper's
   human data, transfer 400 steps, insertion 500);
 * tremor: band-limited Gaussian noise (`TREMOR_BAND_HZ`, `TREMOR_STD_M` per axis) on
-  both hands' positions.
+  both hands' positions, steadied to `STEADY_SHARE` of it (over `STEADY_RAMP` plan steps)
+  from the task's fine phase on (`Layout.steady`: the hand-over, the insertion), as an
+  operator slows down and steadies the hands there. At full amplitude through the fine
+  phase the peg missed the hole in 7 of 20 insertion episodes (stage 3, contact, never
+  4) and 9 of 20 kept transfers let the cube fall after the left gripper had touched it
+  (scored a success by the paper's max-reward rule; final stage 0); without tremor the 7
+  failing insertion seeds all went in (benchmarks/bench_operator.py, the README has the
+  counts).
 
 Pure numpy; the scripted operator is untouched (``alohakit.scripted.ScriptedPolicy``).
 """
@@ -45,6 +52,8 @@ VIA_POINT_M = 0.04
 PAUSE_STEPS = (5, 20)
 TREMOR_BAND_HZ = (0.5, 3.0)
 TREMOR_STD_M = 0.0015
+STEADY_SHARE = 0.25
+STEADY_RAMP = 20
 
 
 @dataclass(frozen=True)
@@ -56,12 +65,14 @@ class Layout:
     free: tuple[tuple[int, ...], tuple[int, ...]]  # segments (ending at waypoint i) in free space
     grasp_axes: tuple[float, float, float]  # relative grasp offset range per axis
     push: tuple[int, float] = (0, 0.0)  # from waypoint i on, the hands pressed this much further together (x)
+    steady: float = float("inf")  # plan time from which the tremor ramps down to STEADY_SHARE
 
 
 LAYOUTS = {
-    "transfer_cube": Layout(meet=(1, 4), grasp=((), (1, 2, 3)), free=((1,), (1, 4)), grasp_axes=(1.0, 0.6, 0.0)),
+    "transfer_cube": Layout(meet=(1, 4), grasp=((), (1, 2, 3)), free=((1,), (1, 4)), grasp_axes=(1.0, 0.6, 0.0),
+                            steady=210),  # the right arm nears the meeting point
     "insertion": Layout(meet=(4, 4), grasp=((1, 2, 3), (1, 2, 3)), free=((1, 4), (1, 4)), grasp_axes=(1.0, 0.0, 0.0),
-                        push=(5, 0.015)),
+                        push=(5, 0.015), steady=255),  # the first arm reaches the meeting point
 }
 
 #: name -> (meeting point offset xyz, steps the left and right arms reach it earlier).
@@ -135,6 +146,7 @@ class HumanOperator:
             self.arms.append((wps, bumps))
         self._warp(rng, sorted({w.t for wps, _ in self.arms for w in wps}))
         self.tremor = _tremor(rng, self.episode_len)
+        self.steady = layout.steady
 
     @staticmethod
     def _via(rng: np.random.Generator) -> np.ndarray:
@@ -165,6 +177,11 @@ class HumanOperator:
         frac = (1 - self.ease[i]) * frac + self.ease[i] * jerk
         return float(self.knots[i] + frac * (self.knots[i + 1] - self.knots[i]))
 
+    def tremor_scale(self, plan_t: float) -> float:
+        """1 before the fine phase, ramping to STEADY_SHARE over STEADY_RAMP plan steps."""
+        ramp = np.clip((plan_t - self.steady) / STEADY_RAMP, 0.0, 1.0)
+        return float(1.0 - (1.0 - STEADY_SHARE) * ramp)
+
     def action(self, t: int) -> np.ndarray:
         ts = self.plan_time(t)
         out = []
@@ -174,6 +191,6 @@ class HumanOperator:
                 a, b = wps[i - 1].t, wps[i].t
                 if a < ts < b:
                     pose[:3] += np.sin(np.pi * (ts - a) / (b - a)) * bump
-            pose[:3] += self.tremor[min(t, self.episode_len - 1), arm]
+            pose[:3] += self.tremor_scale(ts) * self.tremor[min(t, self.episode_len - 1), arm]
             out.append(pose)
         return np.concatenate(out)
