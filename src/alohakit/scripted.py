@@ -81,9 +81,10 @@ def scripted_episode(spec: SimSpec, seed: int, operator: str = "scripted") -> tu
 
     Returns:
         The replay as an Episode (in ``alohakit.data.episode``'s step alignment), and a dict
-        with ``success``, ``max_reward``, ``final_reward`` (the stage at the last step: 4
-        for a transfer means the left gripper still holds the cube in the air) of the
-        replay and ``mocap_success``, ``mocap_max_reward`` of the rollout.
+        with ``success`` (the paper's rule, the last stage reached at some step; for the human
+        operator also still at the last step), ``max_reward``, ``final_reward`` (the stage at
+        the last step: 4 for a transfer means the left gripper still holds the cube in the
+        air) of the replay and ``mocap_success``, ``mocap_max_reward`` of the rollout.
     """
     object_pose, joint_traj, mocap_info = mocap_rollout(spec, seed, operator)
     env = make_env(spec, control="joint")
@@ -95,8 +96,14 @@ def scripted_episode(spec: SimSpec, seed: int, operator: str = "scripted") -> tu
             obs, _, _, _, info = env.step(action)
     finally:
         env.close()
+    success = bool(info["is_success"])
+    if operator == "human":
+        # A teleoperator redoes a demonstration that botches the end (transfer: the cube falls
+        # after the left gripper touched it, which the max-stage rule still scores a success;
+        # 7-9 of 20 human transfers did): kept only if the last step still scores the last stage.
+        success = success and int(info["reward"]) == int(info["max_reward"])
     result = {
-        "success": bool(info["is_success"]),
+        "success": success,
         "max_reward": int(info["max_reward"]),
         "final_reward": int(info["reward"]),
         "mocap_success": bool(mocap_info["is_success"]),
