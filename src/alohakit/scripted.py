@@ -100,7 +100,7 @@ def scripted_episode(spec: SimSpec, seed: int, operator: str = "scripted") -> tu
     if operator == "human":
         # A teleoperator redoes a demonstration that botches the end (transfer: the cube falls
         # after the left gripper touched it, which the max-stage rule still scores a success;
-        # 7-9 of 20 human transfers did): kept only if the last step still scores the last stage.
+        # 8-9 of 20 human transfers did): kept only if the last step still scores the last stage.
         success = success and int(info["reward"]) == int(info["max_reward"])
     result = {
         "success": success,
