@@ -9,7 +9,9 @@ object pose, compared step by step (reward stage, joints, objects).
 and replays the joints) rolled out through alohakit.evaluate in each env on the seeds
 100000.. (each env draws its own pose from a seed), so success and stages compare on each
 env's own resets. --pixels N: the top camera at 480x640 from the same state, ours (fast and
-stock) against theirs, and the time of a step with that camera. The rest renders nothing.
+stock) against theirs, and the time of a step with that camera. --run RUN --rollouts N: that
+run's policy (one reading no camera) instead, both envs starting from gym-aloha's pose of each
+seed, compared rollout by rollout. The rest renders nothing.
 """
 
 from __future__ import annotations
@@ -149,6 +151,36 @@ def _frames(name: str, task: str, n: int) -> tuple[list[np.ndarray], float]:
     return frames, float(np.median(times))
 
 
+class _TheirPoses:
+    """Our env, reset to gym-aloha's object pose of the seed."""
+
+    def __init__(self, env, task: str) -> None:
+        self.env, self.task = env, task
+
+    def reset(self, seed=None, options=None):
+        return self.env.reset(seed=seed, options={"object_pose": their_pose(self.task, seed)})
+
+    def step(self, action):
+        return self.env.step(action)
+
+
+def run_rollouts(run: str, task: str, rollouts: int, episode_len: int) -> None:
+    from alohakit.checkpoint import load_policy
+    from alohakit.evaluate import DEFAULT_EVAL_SEED, rollout
+
+    seeds = range(DEFAULT_EVAL_SEED, DEFAULT_EVAL_SEED + rollouts)
+    policy = load_policy(run, checkpoint="best")
+    envs = {"alohakit": _TheirPoses(make_env(SimSpec(task, cameras=(), episode_len=episode_len)), task),
+            "gym-aloha": make_gym_aloha_env(GymAlohaSpec(task, cameras=(), episode_len=episode_len))}
+    out = {name: [rollout(env, policy, s, episode_len) for s in seeds] for name, env in envs.items()}
+    print(f"{run}: {rollouts} rollouts per env from gym-aloha's poses of seeds {seeds[0]}..{seeds[-1]}:")
+    for name, rs in out.items():
+        stages = [sum(r.max_reward >= k for r in rs) for k in range(1, 5)]
+        print(f"  {name:9s}: success {sum(r.success for r in rs)}/{rollouts}; rollouts reaching stage 1-4: {stages}")
+    same = sum(a.max_reward == b.max_reward for a, b in zip(*out.values()))
+    print(f"  same highest stage in both envs: {same}/{rollouts}")
+
+
 def pixels(task: str, n: int) -> None:
     print(f"top camera 480x640 from the same state (reset and after 60 held steps), {n} poses:")
     shots = {name: _frames(name, task, n) for name in ("gym-aloha", "fast", "stock")}
@@ -171,9 +203,12 @@ def main() -> None:
     parser.add_argument("--rollouts", type=int, default=0)
     parser.add_argument("--pixels", type=int, default=0)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--run", help="with --rollouts: this run's policy (no camera) instead of the scripted one")
     args = parser.parse_args()
     if args.pixels:
         pixels(args.task, args.pixels)
+    if args.rollouts and args.run:
+        return run_rollouts(args.run, args.task, args.rollouts, args.episode_len)
     if args.rollouts:
         policy_rollouts(args.task, args.rollouts, args.episode_len, args.workers)
     sampling(args.task, args.samples)
