@@ -34,8 +34,8 @@ Measures (the same code for both operators, on the kept episodes):
   moment the left gripper closes; insertion: the clusters of the meeting point (the two
   objects' mean position when the later one arrives) times the arrival order (socket first,
   peg first, or together within `TOGETHER_STEPS`). On transfer the operator model's two
-  hand-over points (6.4 cm apart as drawn) arrive 3-4 cm apart in the replay and the
-  high-left one spreads over 6 cm along x, so the clustering can split it (README, "Data").
+  hand-over points (6.4 cm apart as drawn) arrive 4-5 cm apart in the replay, and the
+  clustering split the smaller one in two on seeds 0-19 (README, "Data").
 
 Seeds 0-19, both tasks (the README's table): about 6 minutes with 2 workers on the shared
 2-core machine.

@@ -54,6 +54,20 @@ def test_tremor_is_band_limited_at_its_amplitude():
     assert power[outside].sum() < 1e-9 * power.sum()
 
 
+def test_the_transfer_carries_the_cube_no_faster_than_the_script():
+    """Lift, carry and hand-over at >= CAREFUL_STRETCH x the plan's duration (at the drawn pace
+    8 of 20 replays dropped the cube after the hand-over); the plan still ends in the episode."""
+    from alohakit.sim.human_operator import CAREFUL_STRETCH, LAYOUTS
+
+    lo, hi = LAYOUTS["transfer_cube"].careful
+    for seed in range(10):
+        op = HumanOperator("transfer_cube", CUBE, START, seed)
+        slow = (op.knots[:-1] >= lo) & (op.knots[1:] <= hi)
+        assert slow.sum() == 4
+        assert (op.durations[slow] >= CAREFUL_STRETCH * np.diff(op.knots)[slow] - 1e-9).all()
+        assert (op.durations > 0).all() and op.starts[-1] + op.pauses[-1] + op.durations[-1] < op.episode_len
+
+
 @pytest.mark.parametrize("task,pose", [("transfer_cube", CUBE), ("insertion", PEG_SOCKET)])
 def test_the_hands_steady_for_the_fine_phase(task, pose):
     """Full tremor in free space, STEADY_SHARE of it from the hand-over / insertion on (at

@@ -20,6 +20,10 @@ Per episode (numpy's default_rng(seed)):
   constant speed and a minimum-jerk profile, with 0-2 pauses of `PAUSE_STEPS`, and the
   whole plan fitted into the human episode length (`HUMAN_EPISODE_LEN`: the paper's
   human data, transfer 400 steps, insertion 500);
+* care: the transfer's lift, carry and hand-over (plan steps 170-310) never faster than
+  `CAREFUL_STRETCH` times the scripted pace, the free-space segments hurried to make up
+  for it (`Layout.careful`): at the drawn pace the cube fell after the hand-over in 8 of
+  20 replays, 3 of 20 with the care;
 * tremor: band-limited Gaussian noise (`TREMOR_BAND_HZ`, `TREMOR_STD_M` per axis) on
   both hands' positions, steadied to `STEADY_SHARE` of it (over `STEADY_RAMP` plan steps)
   from the task's fine phase on (`Layout.steady`: the hand-over, the insertion), as an
@@ -53,6 +57,7 @@ PAUSE_STEPS = (5, 20)
 TREMOR_BAND_HZ = (0.5, 3.0)
 TREMOR_STD_M = 0.0015
 STEADY_SHARE = 0.25
+CAREFUL_STRETCH = 1.2
 STEADY_RAMP = 20
 
 
@@ -66,11 +71,13 @@ class Layout:
     grasp_axes: tuple[float, float, float]  # relative grasp offset range per axis
     push: tuple[int, float] = (0, 0.0)  # from waypoint i on, the hands pressed this much further together (x)
     steady: float = float("inf")  # plan time from which the tremor ramps down to STEADY_SHARE
+    careful: tuple[float, float] | None = None  # plan-time span never faster than CAREFUL_STRETCH x the plan
 
 
 LAYOUTS = {
     "transfer_cube": Layout(meet=(1, 4), grasp=((), (1, 2, 3)), free=((1,), (1, 4)), grasp_axes=(1.0, 0.6, 0.0),
-                            steady=210),  # the right arm nears the meeting point
+                            steady=210,  # the right arm nears the meeting point
+                            careful=(170, 310)),  # lift, carry and hand over
     "insertion": Layout(meet=(4, 4), grasp=((1, 2, 3), (1, 2, 3)), free=((1, 4), (1, 4)), grasp_axes=(1.0, 0.0, 0.0),
                         push=(5, 0.015), steady=255),  # the first arm reaches the meeting point
 }
@@ -144,7 +151,7 @@ class HumanOperator:
                 wps.append(w)
             bumps = {i: self._via(rng) for i in layout.free[arm]}
             self.arms.append((wps, bumps))
-        self._warp(rng, sorted({w.t for wps, _ in self.arms for w in wps}))
+        self._warp(rng, sorted({w.t for wps, _ in self.arms for w in wps}), layout.careful)
         self.tremor = _tremor(rng, self.episode_len)
         self.steady = layout.steady
 
@@ -154,14 +161,20 @@ class HumanOperator:
         bump[2] = abs(bump[2])  # arc over, never under
         return bump * min(1.0, VIA_POINT_M / max(np.linalg.norm(bump), 1e-12))
 
-    def _warp(self, rng: np.random.Generator, knots: list[int]) -> None:
-        """Human time of each plan knot (shared by both arms), and each segment's easing."""
+    def _warp(self, rng: np.random.Generator, knots: list[int], careful: tuple[float, float] | None = None) -> None:
+        """Human time of each plan knot (shared by both arms), and each segment's easing; the
+        segments inside ``careful`` last at least CAREFUL_STRETCH times the plan's, the others
+        take up the difference."""
         durations = np.diff(knots) * np.clip(np.exp(rng.normal(0.0, 0.15, len(knots) - 1)), 0.75, 1.35)
         pauses = np.zeros(len(knots) - 1)
         for i in rng.choice(np.arange(1, len(knots) - 2), size=int(rng.integers(0, 3)), replace=False):
             pauses[i] = rng.integers(*PAUSE_STEPS)
         target = self.episode_len * rng.uniform(0.93, 0.99)
         durations *= (target - pauses.sum()) / durations.sum()
+        if careful is not None:
+            slow = (np.asarray(knots[:-1]) >= careful[0]) & (np.asarray(knots[1:]) <= careful[1])
+            durations[slow] = np.maximum(durations[slow], CAREFUL_STRETCH * np.diff(knots)[slow])
+            durations[~slow] *= (target - pauses.sum() - durations[slow].sum()) / durations[~slow].sum()
         starts = np.concatenate([[0.0], np.cumsum(durations + pauses)[:-1]])
         # segment i: hold for pauses[i], then move from knot i to i + 1 in durations[i]
         self.knots, self.starts, self.pauses, self.durations = np.asarray(knots, float), starts, pauses, durations
