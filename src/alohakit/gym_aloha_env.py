@@ -11,7 +11,7 @@ episode length (their registration cuts at 300 steps; ``max_episode_steps`` over
 What it leaves out: their task renders ``top``, ``angle`` and ``front_close`` at 480x640 on
 every step and their observation returns only ``top``; the adapter renders only the
 cameras asked for (``top`` or none), which changes no returned pixel and no physics and
-makes a step 3x cheaper. The measured differences from alohakit's env are in the README
+makes a step 2.7-3.0x cheaper (measured here). The measured differences from alohakit's env are in the README
 ("LeRobot datasets and checkpoints").
 """
 
