@@ -48,8 +48,8 @@ def test_interface_and_actions_reach_the_followers(env_and_emus):
     assert obs["images"]["cam_high"].shape == (60, 80, 3) and obs["images"]["cam_high"].dtype == np.uint8
     assert info == {"is_success": False, "max_reward": 0, "reward": 0}
     # The emulated servos trail their goal (time constant 0.03 s) and start from where gravity
-    # left the arm; the move ends at the start pose give or take that lag (about 0.02 rad,
-    # more when the machine is busy), far from the gravity-dropped pose it started from.
+    # left the arm, so the move ends at the start pose give or take that lag (about 0.02 rad,
+    # more when the machine is busy).
     np.testing.assert_allclose(obs["qpos"][:6], START_ARM_POSE, atol=0.05)
     assert obs["qpos"][6] > 0.9  # grippers opened at reset (normalized)
     action = np.array([*START_ARM_POSE, 0.95, *START_ARM_POSE, 0.95])  # grippers near open
