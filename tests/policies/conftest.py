@@ -51,3 +51,20 @@ def tiny_config():
 def make_batch():
     """Factory `make_batch(cfg, batch_size=2, seed=0, training=True)` of random inputs."""
     return _make_batch
+
+
+def _descend(loss_fn, optimizer, steps: int) -> tuple[float, float]:
+    first = loss_fn().item()
+    for _ in range(steps):
+        loss = loss_fn()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return first, loss.item()
+
+
+@pytest.fixture(scope="session")
+def descend():
+    """Factory `descend(loss_fn, optimizer, steps) -> (first loss, last loss)`: the training
+    loop of the learning tests, `loss_fn()` giving the scalar loss of one step."""
+    return _descend

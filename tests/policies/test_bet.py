@@ -49,7 +49,7 @@ def test_output_shapes_for_0_to_4_cameras(n_cameras):
     assert torch.isfinite(loss) and set(logs) == {"focal", "offset_mse", "loss"}
 
 
-def test_training_drives_the_loss_down_and_the_future_is_not_seen():
+def test_training_drives_the_loss_down_and_the_future_is_not_seen(descend):
     cfg = tiny(0, history=6, n_bins=4, d_model=32, lr=3e-3)
     g = torch.Generator().manual_seed(0)
     qpos = torch.randn(16, 6, 14, generator=g)
@@ -59,13 +59,8 @@ def test_training_drives_the_loss_down_and_the_future_is_not_seen():
     batch = {"history_qpos": qpos, "history_action": action, "history_pad": torch.zeros(16, 6, dtype=torch.bool),
              "history_features": torch.zeros(16, 6, 0)}
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    first = bet_loss(model(batch), batch, cfg)[0].item()
-    for _ in range(300):
-        loss, _ = bet_loss(model(batch), batch, cfg)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    assert loss.item() < 0.1 * first
+    first, last = descend(lambda: bet_loss(model(batch), batch, cfg)[0], opt, 300)
+    assert last < 0.1 * first
     changed = {**batch, "history_qpos": batch["history_qpos"].clone()}
     changed["history_qpos"][:, -1] += 1.0  # the last step: earlier outputs must not move
     a, b = model.eval()(batch), model(changed)

@@ -65,7 +65,7 @@ def test_padded_targets_do_not_count():
     assert torch.isfinite(second) and not torch.isclose(first, second)
 
 
-def test_training_drives_the_loss_down():
+def test_training_drives_the_loss_down(descend):
     torch.manual_seed(0)
     cfg = tiny(1, chunk_size=3, lr=1e-3)
     model = build_convmlp(cfg)
@@ -75,13 +75,8 @@ def test_training_drives_the_loss_down():
     # ...but a ResNet18 backward is too slow for a unit test on 2 shared cores: train the rest
     model.backbone.requires_grad_(False)
     opt = torch.optim.AdamW(model.param_groups(cfg.lr, cfg.lr_backbone, cfg.weight_decay)[:1])
-    first = convmlp_loss(model(batch), batch, cfg)[0].item()
-    for _ in range(100):
-        loss, _ = convmlp_loss(model(batch), batch, cfg)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    assert loss.item() < 0.2 * first
+    first, last = descend(lambda: convmlp_loss(model(batch), batch, cfg)[0], opt, 100)
+    assert last < 0.2 * first
 
 
 def _obs(seed: int, cameras) -> dict:

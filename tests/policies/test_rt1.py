@@ -58,20 +58,15 @@ def test_bins_round_trip_within_half_a_bin():
     assert model.discretize(actions).min() == 0 and model.discretize(actions).max() == 15
 
 
-def test_training_drives_the_loss_down_and_frames_are_causal():
+def test_training_drives_the_loss_down_and_frames_are_causal(descend):
     torch.manual_seed(0)
     cfg = tiny(1, lr=3e-3, cond_drop_prob=0.0, vit_dropout=0.0)
     model = build_rt1(cfg)
     batch = batch_of(cfg, b=4)
     model.fit_bins(batch["history_action"].reshape(-1, 14).numpy())
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    first = rt1_loss(model(batch), batch, cfg)[0].item()
-    for _ in range(60):
-        loss, _ = rt1_loss(model(batch), batch, cfg)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    assert loss.item() < 0.5 * first
+    first, last = descend(lambda: rt1_loss(model(batch), batch, cfg)[0], opt, 60)
+    assert last < 0.5 * first
     model.eval()
     changed = {**batch, "history_images": batch["history_images"].clone()}
     changed["history_images"][:, -1] = 0  # the last frame must not change earlier frames' outputs
