@@ -120,7 +120,10 @@ class Backbone(nn.Module):
         if not self.fold_batch_norm:
             x = b.maxpool(b.relu(b.bn1(b.conv1(x))))
             return b.layer4(b.layer3(b.layer2(b.layer1(x))))
-        x = b.maxpool(_conv_bn(x, b.conv1, b.bn1).relu_())
+        # relu(maxpool(x)) == maxpool(relu(x)) (ReLU is monotone; the pool pads with -inf), and
+        # so are the gradients; the ReLU and its backward then run on the pooled map, a quarter
+        # of the stem's (B, 64, H/2, W/2), the largest activation of the step.
+        x = b.maxpool(_conv_bn(x, b.conv1, b.bn1)).relu_()
         for layer in (b.layer1, b.layer2, b.layer3, b.layer4):
             for block in layer:
                 x = _block(x, block)
