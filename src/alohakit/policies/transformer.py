@@ -15,8 +15,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from alohakit.policies.dropout import Dropout, relu_dropout
-from alohakit.policies.dropout import dropout as apply_dropout
+from alohakit.policies.dropout import add_masked, keep_scale, masked, relu_masked
+
+
+def _linear(x: torch.Tensor, linear: nn.Linear, scale_in: float = 1.0, scale_out: float = 1.0) -> torch.Tensor:
+    """linear(x * scale_in) * scale_out, the scales applied to the weights and bias (a pass
+    over a weight matrix, not over the activations; dropout.py says why)."""
+    if scale_in == scale_out == 1.0:
+        return linear(x)
+    return F.linear(x, linear.weight * (scale_in * scale_out), linear.bias * scale_out)
 
 
 class Attention(nn.Module):
@@ -38,11 +45,13 @@ class Attention(nn.Module):
         self.out_proj = nn.Linear(d_model, d_model)
 
     def forward(
-        self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, key_pad: torch.Tensor | None = None
+        self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, key_pad: torch.Tensor | None = None,
+        out_scale: float = 1.0,
     ) -> torch.Tensor:
         """Attend from `query` (B, Lq, D) to `key`/`value` (B, Lk, D).
 
-        `key_pad` (B, Lk) bool marks keys to ignore (True = padding). Returns (B, Lq, D).
+        `key_pad` (B, Lk) bool marks keys to ignore (True = padding). Returns (B, Lq, D),
+        multiplied by `out_scale` (the next dropout's scale, folded into out_proj).
         """
         b, lq, d = query.shape
         lk = key.shape[1]
@@ -50,18 +59,20 @@ class Attention(nn.Module):
         q = self.q_proj(query).view(b, lq, h, d // h).transpose(1, 2)  # (B, h, Lq, dh)
         k = self.k_proj(key).view(b, lk, h, d // h).transpose(1, 2)  # (B, h, Lk, dh)
         v = self.v_proj(value).view(b, lk, h, d // h).transpose(1, 2)  # (B, h, Lk, dh)
+        scale = 1.0
         if torch.is_grad_enabled():
-            out = self._attend_explicit(q, k, v, key_pad)
+            out, scale = self._attend_explicit(q, k, v, key_pad)
         else:
             # inference: the fused CPU kernel is the fastest forward
             mask = None if key_pad is None else ~key_pad[:, None, None, :]  # (B, 1, 1, Lk), True = attend
             out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, h, Lq, dh)
-        return self.out_proj(out.transpose(1, 2).reshape(b, lq, d))  # (B, Lq, D)
+        return _linear(out.transpose(1, 2).reshape(b, lq, d), self.out_proj, scale, out_scale)  # (B, Lq, D)
 
     def _attend_explicit(
         self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, key_pad: torch.Tensor | None
-    ) -> torch.Tensor:
-        """softmax(q k^T / sqrt(dh)) v with dropout on the weights, in the inputs' dtype.
+    ) -> tuple[torch.Tensor, float]:
+        """softmax(q k^T / sqrt(dh)) v with dropout on the weights, in the inputs' dtype,
+        and the dropout's scale, which the caller applies (to out_proj's weights).
 
         For training on CPU this beats F.scaled_dot_product_attention: with dropout it takes
         its math path, which upcasts bf16 to fp32, and its fused backward is slow in bf16
@@ -70,8 +81,8 @@ class Attention(nn.Module):
         scores = (q * q.shape[-1] ** -0.5) @ k.transpose(-2, -1)  # (B, h, Lq, Lk)
         if key_pad is not None:
             scores = scores.masked_fill(key_pad[:, None, None, :], float("-inf"))
-        weights = apply_dropout(scores.softmax(dim=-1), self.dropout, self.training)
-        return weights @ v  # (B, h, Lq, dh)
+        weights, scale = masked(scores.softmax(dim=-1), self.dropout, self.training)
+        return weights @ v, scale  # (B, h, Lq, dh)
 
 
 class FeedForward(nn.Module):
@@ -83,8 +94,15 @@ class FeedForward(nn.Module):
         self.linear2 = nn.Linear(dim_feedforward, d_model)
         self.dropout = dropout
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.linear2(relu_dropout(self.linear1(x), self.dropout, self.training))
+    def forward(self, x: torch.Tensor, out_scale: float = 1.0) -> torch.Tensor:
+        """x (B, L, D) -> (B, L, D), multiplied by `out_scale` (folded into linear2)."""
+        hidden, scale = relu_masked(self.linear1(x), self.dropout, self.training)  # (B, L, F)
+        return _linear(hidden, self.linear2, scale, out_scale)
+
+
+def _branch_scale(p: float, training: bool) -> float:
+    """The residual dropout's scale: 1/(1-p) while training with p > 0, else 1."""
+    return keep_scale(p) if training and p > 0.0 else 1.0
 
 
 class EncoderLayer(nn.Module):
@@ -96,20 +114,21 @@ class EncoderLayer(nn.Module):
         self.ffn = FeedForward(d_model, dim_feedforward, dropout)
         self.norm1 = nn.LayerNorm(d_model)
         self.norm2 = nn.LayerNorm(d_model)
-        self.dropout1 = Dropout(dropout)
-        self.dropout2 = Dropout(dropout)
+        self.dropout = dropout  # on both residual branches
         self.pre_norm = pre_norm
 
     def forward(self, x: torch.Tensor, pos: torch.Tensor, key_pad: torch.Tensor | None) -> torch.Tensor:
         """x (B, L, D), pos (B or 1, L, D), key_pad (B, L) or None -> (B, L, D)."""
+        s, p, on = _branch_scale(self.dropout, self.training), self.dropout, self.training
+        # x + dropout(branch): the branch's last linear layer carries the scale, the add the mask
         if self.pre_norm:
             y = self.norm1(x)
             qk = y + pos
-            x = x + self.dropout1(self.self_attn(qk, qk, y, key_pad))
-            return x + self.dropout2(self.ffn(self.norm2(x)))
+            x = add_masked(x, self.self_attn(qk, qk, y, key_pad, s), p, on)
+            return add_masked(x, self.ffn(self.norm2(x), s), p, on)
         qk = x + pos
-        x = self.norm1(x + self.dropout1(self.self_attn(qk, qk, x, key_pad)))
-        return self.norm2(x + self.dropout2(self.ffn(x)))
+        x = self.norm1(add_masked(x, self.self_attn(qk, qk, x, key_pad, s), p, on))
+        return self.norm2(add_masked(x, self.ffn(x, s), p, on))
 
 
 class DecoderLayer(nn.Module):
@@ -123,26 +142,25 @@ class DecoderLayer(nn.Module):
         self.norm1 = nn.LayerNorm(d_model)
         self.norm2 = nn.LayerNorm(d_model)
         self.norm3 = nn.LayerNorm(d_model)
-        self.dropout1 = Dropout(dropout)
-        self.dropout2 = Dropout(dropout)
-        self.dropout3 = Dropout(dropout)
+        self.dropout = dropout  # on the three residual branches
         self.pre_norm = pre_norm
 
     def forward(
         self, x: torch.Tensor, query_pos: torch.Tensor, memory: torch.Tensor, memory_key: torch.Tensor
     ) -> torch.Tensor:
         """x (B, k, D) queries, query_pos (1, k, D), memory (B, L, D), memory_key = memory + pos."""
+        s, p, on = _branch_scale(self.dropout, self.training), self.dropout, self.training
         if self.pre_norm:
             y = self.norm1(x)
             q = y + query_pos
-            x = x + self.dropout1(self.self_attn(q, q, y))
+            x = add_masked(x, self.self_attn(q, q, y, None, s), p, on)
             y = self.norm2(x)
-            x = x + self.dropout2(self.cross_attn(y + query_pos, memory_key, memory))
-            return x + self.dropout3(self.ffn(self.norm3(x)))
+            x = add_masked(x, self.cross_attn(y + query_pos, memory_key, memory, None, s), p, on)
+            return add_masked(x, self.ffn(self.norm3(x), s), p, on)
         q = x + query_pos
-        x = self.norm1(x + self.dropout1(self.self_attn(q, q, x)))
-        x = self.norm2(x + self.dropout2(self.cross_attn(x + query_pos, memory_key, memory)))
-        return self.norm3(x + self.dropout3(self.ffn(x)))
+        x = self.norm1(add_masked(x, self.self_attn(q, q, x, None, s), p, on))
+        x = self.norm2(add_masked(x, self.cross_attn(x + query_pos, memory_key, memory, None, s), p, on))
+        return self.norm3(add_masked(x, self.ffn(x, s), p, on))
 
 
 class Encoder(nn.Module):
