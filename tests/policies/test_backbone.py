@@ -41,7 +41,9 @@ def test_folded_batch_norm_equals_the_unfolded_modules(images):
     reference = Backbone(fold_batch_norm=False, channels_last=False)
     reference.load_state_dict(backbone.state_dict())
     folded = backbone(images)
-    expected = reference(images)
+    body = reference.body  # torchvision's own order: ReLU, then the max-pool
+    x = body.maxpool(body.relu(body.bn1(body.conv1(reference.normalize(images)))))
+    expected = body.layer4(body.layer3(body.layer2(body.layer1(x))))
     assert folded.shape == expected.shape == (2, 512, 2, 3)
     assert _close(folded, expected)
     # gradients reach the conv weights through the fold, as through the modules

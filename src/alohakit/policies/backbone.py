@@ -117,12 +117,12 @@ class Backbone(nn.Module):
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """The ResNet body on normalized images (B, 3, H, W) (dense, or oneDNN for inference)."""
         b = self.body
+        # The stem pools before its ReLU: relu(maxpool(x)) == maxpool(relu(x)) (ReLU is monotone;
+        # the pool pads with -inf), gradients included, and the ReLU and its backward then run on
+        # the pooled map, a quarter of the stem's (B, 64, H/2, W/2), the step's largest activation.
         if not self.fold_batch_norm:
-            x = b.maxpool(b.relu(b.bn1(b.conv1(x))))
+            x = b.relu(b.maxpool(b.bn1(b.conv1(x))))
             return b.layer4(b.layer3(b.layer2(b.layer1(x))))
-        # relu(maxpool(x)) == maxpool(relu(x)) (ReLU is monotone; the pool pads with -inf), and
-        # so are the gradients; the ReLU and its backward then run on the pooled map, a quarter
-        # of the stem's (B, 64, H/2, W/2), the largest activation of the step.
         x = b.maxpool(_conv_bn(x, b.conv1, b.bn1)).relu_()
         for layer in (b.layer1, b.layer2, b.layer3, b.layer4):
             for block in layer:
