@@ -35,6 +35,10 @@ def test_replay_succeeds_and_is_deterministic(episode_path, capsys):
         first, second = replay_episode(ef), replay_episode(ef)
         recorded = ef.qpos
     assert first.success and first.max_reward == 4
+    held = first.stages == 4
+    assert first.stages.shape == (len(recorded),) and first.stages.max() == 4 and not held[0]
+    assert f"stage 4 held for {held.sum()} of {len(held)} steps (first at step {np.argmax(held)}); " \
+           f"the last step is at stage {first.stages[-1]}" in out
     np.testing.assert_array_equal(first.qpos, second.qpos)
     # Before any contact the replay follows the recording to float32 rounding: the same
     # object pose and actions drive the same physics.

@@ -2,8 +2,9 @@
 
 The joint-control env of the file's task is reset to the recorded object pose
 (``env_state[0]``) and driven by ``/action``; the command prints whether the replay
-succeeds, the stage it reaches, and how far its joint positions drift from the recorded
-ones. Exit code 0 if the replay succeeds, 1 if it does not, 2 if the file cannot be
+succeeds, the stage it reaches, for how many steps it holds it and the stage of the last
+step (a touch of a step or two is a success that a policy imitating it can easily miss),
+and how far its joint positions drift from the recorded ones. Exit code 0 if the replay succeeds, 1 if it does not, 2 if the file cannot be
 replayed (not a sim episode, no object pose, unknown task).
 """
 
@@ -28,11 +29,13 @@ class ReplayResult:
         max_reward: highest stage reached (0..MAX_REWARD).
         qpos: (T, 14) joint positions observed before each recorded action (the replay's
             counterpart of the file's ``/observations/qpos``).
+        stages: (T,) the stage after each recorded action.
     """
 
     success: bool
     max_reward: int
     qpos: np.ndarray
+    stages: np.ndarray
 
 
 def replay_episode(ef: EpisodeFile, task: str | None = None) -> ReplayResult:
@@ -53,13 +56,14 @@ def replay_episode(ef: EpisodeFile, task: str | None = None) -> ReplayResult:
     try:
         # The recorded pose is float32; the float64 it came from differs by < 1e-7 m.
         obs, info = env.reset(seed=0, options={"object_pose": ef.env_state[0].astype(np.float64)})
-        qpos = []
+        qpos, stages = [], []
         for action in actions:
             qpos.append(obs["qpos"])
-            obs, _, _, _, info = env.step(action)
+            obs, stage, _, _, info = env.step(action)
+            stages.append(stage)
     finally:
         env.close()
-    return ReplayResult(bool(info["is_success"]), int(info["max_reward"]), np.stack(qpos))
+    return ReplayResult(bool(info["is_success"]), int(info["max_reward"]), np.stack(qpos), np.array(stages))
 
 
 def _replay_task(ef: EpisodeFile, task: str | None) -> str:
@@ -104,6 +108,10 @@ def run(args: argparse.Namespace) -> int:
         f"{'succeeds' if result.success else 'fails'}, stage reached {result.max_reward}/{MAX_REWARD} "
         f"({stage_name(task, result.max_reward)})"
     )
+    top = np.flatnonzero(result.stages == result.max_reward)
+    if len(top):
+        print(f"stage {result.max_reward} held for {len(top)} of {len(result.stages)} steps (first at step "
+              f"{top[0]}); the last step is at stage {result.stages[-1]}")
     if recorded is not None:
         print(f"recorded: stage {recorded}/{MAX_REWARD}; max |replayed qpos - recorded qpos| = {drift:.2e}")
     return 0 if result.success else 1
