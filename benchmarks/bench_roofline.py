@@ -27,17 +27,23 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import sys
 import time
 from collections import defaultdict
+from pathlib import Path
 
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode
 
-from alohakit.memory import keep_freed_memory
-from alohakit.policies.act import act_loss, build_act
-from alohakit.policies.config import make_config, parse_override
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_act_speed import machine_cpu_s  # noqa: E402
+
+from alohakit.memory import keep_freed_memory  # noqa: E402
+from alohakit.policies.act import act_loss, build_act  # noqa: E402
+from alohakit.policies.config import make_config, parse_override  # noqa: E402
 
 #: The matrix ops replayed alone: the ones whose speed a roofline is about.
 MATRIX_OPS = {
@@ -207,7 +213,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     keep_freed_memory()
+    wall, own, machine = time.perf_counter(), time.process_time(), machine_cpu_s()
     rows = measure(args)
+    others = (machine_cpu_s() - machine - (time.process_time() - own)) / (
+        (time.perf_counter() - wall) * (os.cpu_count() or 1))
     total = sum(r["seconds"] for r in rows)
     print(f"ACT {args.preset} {' '.join(args.set)}, bf16 autocast, {args.threads} threads, torch {torch.__version__}")
     print(f"{'stage':14} {'time s':>8} {'share':>6} {'GFLOP':>8} {'TFLOP/s':>8} {'alone':>8} {'of alone':>9}")
@@ -219,7 +228,8 @@ def main() -> None:
             print(f"{r['stage']:14} {r['seconds']:8.3f} {r['seconds'] / total:6.0%} {'':8} "
                   f"{r['gb_per_s']:7.1f} GB/s moved")
     by_stage = defaultdict(float, {r["stage"]: r["seconds"] for r in rows})
-    print(f"sum of stages {total:.3f} s (backbone {by_stage['backbone fwd'] + by_stage['backbone bwd']:.3f} s)")
+    print(f"sum of stages {total:.3f} s (backbone {by_stage['backbone fwd'] + by_stage['backbone bwd']:.3f} s); "
+          f"others took {100 * max(others, 0):.0f} % of the machine's CPUs meanwhile")
 
 
 if __name__ == "__main__":
