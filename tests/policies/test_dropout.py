@@ -126,16 +126,3 @@ def test_folded_scales_compute_dropout_on_the_activations(monkeypatch, pre_norm)
     assert len(masks) == 4 and next(drops, None) is None
     torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(grad_got, grad_want, rtol=1e-10, atol=1e-10)
-
-
-def test_a_draw_split_over_two_generators_is_seeded_and_uniform_in_both_halves():
-    n = 2 * 4 * (1 << 20)  # bf16: four lanes a word, above the size that splits the draw
-    masks = []
-    for _ in range(2):
-        torch.manual_seed(7)
-        masks.append(keep_mask(torch.Size([n]), 0.1, torch.bfloat16, torch.device("cpu")))
-    torch.testing.assert_close(masks[0], masks[1], rtol=0, atol=0)
-    first, second = masks[0][: n // 2].float(), masks[0][n // 2:].float()
-    for half in (first, second):
-        assert abs(half.mean().item() - 0.9) < 5 * (0.09 / (n / 2)) ** 0.5
-    assert not torch.equal(first, second)  # the second generator is not a copy of the first

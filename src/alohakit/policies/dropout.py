@@ -22,14 +22,10 @@ Seeding torch seeds the masks.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import torch
 
 _LANE_TYPES = {2: torch.int16, 4: torch.int32, 8: torch.int64}  # float itemsize -> same-size int
 _BITS = 15  # random bits compared per lane: the most a 16-bit lane has below its sign bit
-_SPLIT_WORDS = 1 << 20  # smaller draws gain less than the thread hand-off costs
-_RNG_THREAD = ThreadPoolExecutor(1, thread_name_prefix="alohakit-dropout-rng")
 
 
 def _threshold(p: float) -> int:
@@ -42,21 +38,6 @@ def keep_scale(p: float) -> float:
     return 1.0 / (1.0 - _threshold(p) / 2**_BITS)
 
 
-def _random_words(n: int, device: torch.device) -> torch.Tensor:
-    """n uniform int64 words (bits 0..62). On the CPU, torch's generator (mt19937) runs on one
-    core, so a large draw is split: the second half comes from a generator seeded by the
-    default one (seeding torch still fixes every mask), filled in a worker thread meanwhile."""
-    words = torch.empty(n, dtype=torch.int64, device=device)
-    if device.type != "cpu" or n < _SPLIT_WORDS or torch.get_num_threads() < 2:
-        return words.random_()
-    half = n // 2
-    second = torch.Generator().manual_seed(int(torch.randint(0, 2**62, ())))
-    pending = _RNG_THREAD.submit(words[half:].random_, generator=second)
-    words[:half].random_()
-    pending.result()
-    return words
-
-
 def keep_mask(shape: torch.Size, p: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """Random 0/1 mask in `dtype` with P(0) = p rounded to a multiple of 2^-15."""
     n = shape.numel()
@@ -64,7 +45,7 @@ def keep_mask(shape: torch.Size, p: float, dtype: torch.dtype, device: torch.dev
     lane_type = _LANE_TYPES[itemsize]
     per_word = 8 // itemsize
     top = 8 * itemsize - 1  # the lane's sign bit, used by the shift below
-    words = _random_words((n + per_word - 1) // per_word, device)
+    words = torch.empty((n + per_word - 1) // per_word, dtype=torch.int64, device=device).random_()
     lanes = words.view(lane_type)[:n]
     lanes.bitwise_and_(2**_BITS - 1)  # uniform on 0 .. 2^15 - 1
     lanes.sub_(_threshold(p))  # negative iff dropped
