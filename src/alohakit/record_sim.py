@@ -36,7 +36,7 @@ from alohakit import __version__
 from alohakit.data.episode import Episode
 from alohakit.data.hdf5 import COMPRESSIONS, DEFAULT_COMPRESSION, write_episode
 from alohakit.data.recorded import MANIFEST, recording_attrs
-from alohakit.sim.human_operator import OPERATORS
+from alohakit.sim.human_operator import OPERATORS, pushing_tasks
 from alohakit.sim.spec import FieldError, SimSpec
 
 logger = logging.getLogger(__name__)
@@ -60,8 +60,9 @@ class RecordConfig:
         compression: HDF5 filter for the images ("none", "lzf", "gzip").
         max_attempts: give up after this many attempts in one run (None: 4 per episode
             still needed, plus 10), so a broken setup cannot loop forever.
-        operator: "scripted" (the paper's scripted policy) or "human" (the stochastic
-            operator model, ``alohakit.sim.human_operator``, drawn per seed).
+        operator: "scripted" (the paper's scripted policy), "scripted-push" (the same,
+            the hands pressed together after the insertion; insertion only) or "human" (the
+            stochastic operator model, ``alohakit.sim.human_operator``, drawn per seed).
 
     Raises:
         FieldError: (a ValueError) naming the field, which record-sim's options share.
@@ -80,6 +81,9 @@ class RecordConfig:
             raise FieldError("operator", f"must be one of {', '.join(OPERATORS)}, got {self.operator!r}")
         if not isinstance(self.sim, SimSpec):
             raise FieldError("sim", f"must be a SimSpec, e.g. SimSpec('transfer_cube'), got {self.sim!r}")
+        if self.operator == "scripted-push" and self.sim.task not in pushing_tasks():
+            raise FieldError("operator", f"scripted-push changes only {', '.join(pushing_tasks())}, "
+                                         f"not {self.sim.task}; use scripted")
         if not self.sim.cameras:
             raise FieldError("cameras", "must name at least one camera: an episode without images trains nothing")
         if self.compression not in COMPRESSIONS:

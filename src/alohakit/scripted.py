@@ -15,7 +15,7 @@ import numpy as np
 from alohakit.data.episode import Episode, EpisodeBuilder
 from alohakit.robot import FPS, GRIPPER_INDICES
 from alohakit.sim import SimSpec, make_env, task_info
-from alohakit.sim.human_operator import OPERATORS, HumanOperator
+from alohakit.sim.human_operator import OPERATORS, HumanOperator, pressed
 from alohakit.sim.waypoints import interpolate
 
 
@@ -27,11 +27,13 @@ class ScriptedPolicy:
         task: a name of the task registry.
         object_pose: env_state at t = 0.
         start: (2, 7) mocap poses at t = 0 (``env.mocap_pose()`` after reset).
+        press: the hands pressed together after the insertion, as the operator model does
+            (``alohakit.sim.human_operator.pressed``; operator "scripted-push").
     """
 
-    def __init__(self, task: str, object_pose: np.ndarray, start: np.ndarray) -> None:
-        plan = task_info(task).waypoints
-        self.left, self.right = plan(np.asarray(object_pose), np.asarray(start))
+    def __init__(self, task: str, object_pose: np.ndarray, start: np.ndarray, press: bool = False) -> None:
+        plans = task_info(task).waypoints(np.asarray(object_pose), np.asarray(start))
+        self.left, self.right = pressed(task, plans) if press else plans
 
     def action(self, t: int) -> np.ndarray:
         return np.concatenate([interpolate(self.left, t), interpolate(self.right, t)])
@@ -43,7 +45,8 @@ class ScriptedPolicy:
 def mocap_rollout(spec: SimSpec, seed: int, operator: str = "scripted") -> tuple[np.ndarray, np.ndarray, dict]:
     """Runs the scripted policy of ``spec.task`` in the mocap env (physics only, no camera);
     ``operator="human"``: the stochastic operator model drawn from ``seed``
-    (``alohakit.sim.human_operator.HumanOperator``) instead.
+    (``alohakit.sim.human_operator.HumanOperator``) instead; ``"scripted-push"``: the
+    scripted plan pressed together after the insertion.
 
     Returns:
         object_pose: (S,) env_state at t = 0 (drawn from ``seed``).
@@ -58,8 +61,8 @@ def mocap_rollout(spec: SimSpec, seed: int, operator: str = "scripted") -> tuple
     try:
         obs, info = env.reset(seed=seed)
         object_pose = obs["env_state"].copy()
-        if operator == "scripted":
-            policy = ScriptedPolicy(spec.task, object_pose, env.mocap_pose())
+        if operator in ("scripted", "scripted-push"):
+            policy = ScriptedPolicy(spec.task, object_pose, env.mocap_pose(), press=operator == "scripted-push")
         elif operator == "human":
             policy = HumanOperator(spec.task, object_pose, env.mocap_pose(), seed, spec.episode_len)
         else:
@@ -77,12 +80,13 @@ def mocap_rollout(spec: SimSpec, seed: int, operator: str = "scripted") -> tuple
 
 def scripted_episode(spec: SimSpec, seed: int, operator: str = "scripted") -> tuple[Episode, dict]:
     """One scripted demonstration (or, ``operator="human"``, one of the stochastic operator
-    model): mocap rollout, then its joint-space replay, recorded.
+    model; ``"scripted-push"``, the scripted plan pressed together after the insertion):
+    mocap rollout, then its joint-space replay, recorded.
 
     Returns:
         The replay as an Episode (in ``alohakit.data.episode``'s step alignment), and a dict
-        with ``success`` (the paper's rule, the last stage reached at some step; for the human
-        operator also still at the last step), ``max_reward``, ``final_reward`` (the stage at
+        with ``success`` (the paper's rule, the last stage reached at some step; for the other
+        operators also still at the last step), ``max_reward``, ``final_reward`` (the stage at
         the last step: 4 for a transfer means the left gripper still holds the cube in the
         air) of the replay and ``mocap_success``, ``mocap_max_reward`` of the rollout.
     """
@@ -97,10 +101,11 @@ def scripted_episode(spec: SimSpec, seed: int, operator: str = "scripted") -> tu
     finally:
         env.close()
     success = bool(info["is_success"])
-    if operator == "human":
+    if operator != "scripted":
         # A teleoperator redoes a demonstration that botches the end (transfer: the cube falls
         # after the left gripper touched it, which the max-stage rule still scores a success;
-        # 8-9 of 20 human transfers did): kept only if the last step still scores the last stage.
+        # 8-9 of 20 human transfers did): kept only if the last step still scores the last
+        # stage. For scripted-push that is its point: an insertion that holds to the end.
         success = success and int(info["reward"]) == int(info["max_reward"])
     result = {
         "success": success,

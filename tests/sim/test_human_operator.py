@@ -1,4 +1,5 @@
-"""The stochastic operator model (alohakit.sim.human_operator) and record-sim --operator human."""
+"""The stochastic operator model (alohakit.sim.human_operator), record-sim --operator human, and the
+scripted plan with its push (--operator scripted-push)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,10 @@ from alohakit.data.hdf5 import EpisodeFile
 from alohakit.record_sim import RecordConfig, record
 from alohakit.robot import FPS
 from alohakit.sim import SimSpec
-from alohakit.sim.human_operator import MODES, TREMOR_BAND_HZ, TREMOR_STD_M, HumanOperator, _tremor
+from alohakit.scripted import scripted_episode
+from alohakit.sim import task_info
+from alohakit.sim.human_operator import (LAYOUTS, MODES, TREMOR_BAND_HZ, TREMOR_STD_M, HumanOperator, _tremor,
+                                         pressed)
 from alohakit.sim.spec import FieldError
 
 CUBE = np.array([0.05, 0.5, 0.05, 1, 0, 0, 0])
@@ -108,3 +112,27 @@ def test_records_a_human_episode_that_succeeds_after_the_replay(tmp_path):
     with EpisodeFile(tmp_path / "episode_0.hdf5") as f:
         assert f.length == 400 and f.attrs["operator"] == "human" and f.attrs["success"]
     assert json.loads((tmp_path / "manifest.json").read_text())["operator"] == "human"
+
+
+def test_scripted_push_presses_only_the_insertion_from_its_push_waypoint():
+    plans = task_info("insertion").waypoints(PEG_SOCKET, START)
+    pushed = pressed("insertion", plans)
+    index, amount = LAYOUTS["insertion"].push
+    for arm, sign in ((0, 1.0), (1, -1.0)):  # the left hand moves +x, the right -x: together
+        for i, (w, p) in enumerate(zip(plans[arm], pushed[arm])):
+            dx = sign * amount if i >= index else 0.0
+            np.testing.assert_allclose(np.subtract(p.xyz, w.xyz), (dx, 0.0, 0.0), atol=1e-12)
+            assert (p.t, p.quat, p.gripper) == (w.t, w.quat, w.gripper)
+    with pytest.raises(ValueError, match="only insertion"):
+        pressed("transfer_cube", task_info("transfer_cube").waypoints(CUBE, START))
+    with pytest.raises(FieldError, match="operator"):
+        RecordConfig(SimSpec("transfer_cube"), episodes=1, operator="scripted-push")
+
+
+def test_a_scripted_push_insertion_holds_the_pin_to_the_last_step_where_the_plain_script_springs_back():
+    spec = SimSpec("insertion", cameras=())
+    plain, plain_info = scripted_episode(spec, 0)
+    episode, info = scripted_episode(spec, 0, "scripted-push")
+    assert plain_info["max_reward"] == 4 and plain_info["final_reward"] < 4  # seed 0 touches, then springs back
+    assert info["success"] and info["final_reward"] == 4 and episode.attrs["operator"] == "scripted-push"
+    assert len(episode) == 400

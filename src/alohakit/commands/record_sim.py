@@ -42,10 +42,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="give up after this many attempts in this run (default: 4 per missing "
                              "episode, plus 10)")
     parser.add_argument("--operator", choices=OPERATORS, default="scripted",
-                        help="scripted: the paper's scripted policy (default); human: the stochastic operator "
-                             "model (per episode its own path, pace, pauses, grasp point and hand-over or "
-                             "insertion mode, tremor; episodes as long as the paper's human data: transfer "
-                             "400, insertion 500 steps unless --episode-len)")
+                        help="scripted: the paper's scripted policy (default); scripted-push (insertion "
+                             "only): the same, the hands then pressed 15 mm further together, so the peg "
+                             "stays on the pin to the end (the public plan stops where it meets the pin); "
+                             "human: the stochastic operator model (per episode its own path, pace, pauses, "
+                             "grasp point and hand-over or insertion mode, tremor; episodes as long as the "
+                             "paper's human data: transfer 400, insertion 500 steps unless --episode-len)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

@@ -53,7 +53,6 @@ def groups(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
 #: the paper's Table 1: its rows in order (any other label after them) and its task titles.
 _PAPER_ROWS = ("BC-ConvMLP", "BeT", "RT-1", "VINN", "ACT")
 _TASK_TITLES = {"transfer_cube": "Cube Transfer", "insertion": "Bimanual Insertion"}
-_OPERATOR_ORDER = {"scripted": 0, "human": 1}
 
 
 def _fmt(mean: float, std: float, n: int) -> str:
@@ -67,14 +66,17 @@ def _row_label(g: dict[str, Any]) -> str:
 
 def markdown(title: str, gs: list[dict[str, Any]], failed: list[dict[str, Any]]) -> str:
     """The Table 1 layout, then the per-seed intervals, then the failed cells."""
+    from alohakit.sim.human_operator import OPERATORS
     from alohakit.sim.suite import SUITE
 
     tasks = sorted(dict.fromkeys(g["task"] for g in gs), key=lambda t: (t not in SUITE, list(SUITE).index(t)
                                                                            if t in SUITE else 0))
     operator = {(g["task"], g["data"]): g["operator"] for g in gs}
-    # scripted | human, as the paper's cells; a data folder of no known operator after them
+    # scripted | human, as the paper's cells (operators in OPERATORS order); a data folder of no
+    # known operator after them
     datas = {t: sorted(dict.fromkeys(g["data"] for g in gs if g["task"] == t),
-                       key=lambda d: _OPERATOR_ORDER.get(operator[(t, d)], len(_OPERATOR_ORDER))) for t in tasks}
+                       key=lambda d: (OPERATORS.index(operator[(t, d)]) if operator[(t, d)] in OPERATORS
+                                      else len(OPERATORS))) for t in tasks}
     rows = sorted(dict.fromkeys(_row_label(g) for g in gs),
                   key=lambda r: next((i for i, name in enumerate(_PAPER_ROWS) if r.split(" (")[0] == name),
                                      len(_PAPER_ROWS)))

@@ -24,12 +24,12 @@ from alohakit.policies.baselines.configs import CONFIGS, make_baseline_config
 from alohakit.policies.baselines.configs import PRESETS as BASELINE_PRESETS
 from alohakit.policies.baselines.registry import BASELINES, BYOL_STAGE, CHUNKED
 from alohakit.policies.config import PRESETS, make_config
+from alohakit.sim.human_operator import OPERATORS
 from alohakit.sim.spec import SIM_CAMERAS
 from alohakit.sim.suite import TASK_NAMES
 from alohakit.train_config import VALIDATION_ROLLOUT_SEED
 
 POLICIES = ("act", *BASELINES)
-OPERATORS = ("scripted", "human")
 TOP_KEYS = ("name", "description", "defaults", "data", "cell")
 #: cell key -> what it holds (the README's "Experiments" table lists the same).
 CELL_KEYS = {

@@ -34,7 +34,8 @@ Per episode (numpy's default_rng(seed)):
   failing insertion seeds all went in (benchmarks/bench_operator.py, the README has the
   counts).
 
-Pure numpy; the scripted operator is untouched (``alohakit.scripted.ScriptedPolicy``).
+Pure numpy; the scripted operator is untouched (``alohakit.scripted.ScriptedPolicy``), but
+for "scripted-push", which is the scripted plan with this model's push alone (`pressed`).
 """
 
 from __future__ import annotations
@@ -49,7 +50,10 @@ from alohakit.sim.waypoints import Waypoint, interpolate
 
 #: Steps per episode of the paper's human sim datasets (tonyzhaozh/act constants.py).
 HUMAN_EPISODE_LEN = {"transfer_cube": 400, "insertion": 500}
-OPERATORS = ("scripted", "human")
+#: Who demonstrates: the paper's scripted policy; the same with the hands pressed together
+#: after the insertion (`pressed`: the public plan stops exactly where the peg meets the pin,
+#: so most scripted insertions touch it for 2-3 steps and spring back); the operator model.
+OPERATORS = ("scripted", "scripted-push", "human")
 MODE_JITTER_M = 0.01
 GRASP_OFFSET_M = 0.006
 VIA_POINT_M = 0.04
@@ -103,6 +107,30 @@ def _shift(w: Waypoint, dxyz=(0.0, 0.0, 0.0), dt: int = 0) -> Waypoint:
     return Waypoint(w.t - dt, tuple(float(a + b) for a, b in zip(w.xyz, dxyz)), w.quat, w.gripper)
 
 
+def _press(w: Waypoint, i: int, arm: int, layout: Layout) -> Waypoint:
+    """Waypoint ``i`` of ``arm`` (0 left) with the layout's push: from its push waypoint on,
+    the hands pressed together along x, as an operator presses until the peg is in."""
+    if not layout.push[1] or i < layout.push[0]:
+        return w
+    return _shift(w, ((1 if arm == 0 else -1) * layout.push[1], 0.0, 0.0))
+
+
+def pressed(task: str, plans: tuple[list[Waypoint], list[Waypoint]]) -> tuple[list[Waypoint], list[Waypoint]]:
+    """The scripted plans of ``task`` with the operator model's push (``Layout.push``);
+    ValueError for a task the push does not change."""
+    layout = LAYOUTS.get(task)
+    if layout is None or not layout.push[1]:
+        raise ValueError(f"operator scripted-push changes only {', '.join(pushing_tasks())}, not {task!r}: "
+                         f"use operator scripted")
+    left, right = ([_press(w, i, arm, layout) for i, w in enumerate(plan)] for arm, plan in enumerate(plans))
+    return left, right
+
+
+def pushing_tasks() -> tuple[str, ...]:
+    """The tasks whose plan the operator model pushes (what scripted-push applies to)."""
+    return tuple(task for task, layout in LAYOUTS.items() if layout.push[1])
+
+
 def _tremor(rng: np.random.Generator, steps: int) -> np.ndarray:
     """(steps, 2, 3) band-limited Gaussian noise, TREMOR_STD_M per axis."""
     spectrum = np.fft.rfft(rng.standard_normal((2, 3, steps)), axis=-1)
@@ -146,9 +174,7 @@ class HumanOperator:
                     w = _shift(w, meet, early[arm] if i == layout.meet[arm] else 0)
                 elif i in layout.grasp[arm]:
                     w = _shift(w, grasp)
-                if layout.push[1] and i >= layout.push[0]:  # until it is in, as an operator would
-                    w = _shift(w, ((1 if arm == 0 else -1) * layout.push[1], 0.0, 0.0))
-                wps.append(w)
+                wps.append(_press(w, i, arm, layout))
             bumps = {i: self._via(rng) for i in layout.free[arm]}
             self.arms.append((wps, bumps))
         self._warp(rng, sorted({w.t for wps, _ in self.arms for w in wps}), layout.careful)
