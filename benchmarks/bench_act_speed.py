@@ -88,9 +88,9 @@ def synthetic_batch(cfg: ACTConfig, batch_size: int, seed: int) -> dict[str, tor
     return batch
 
 
-def train_step_fn(model, optimizer, cfg: ACTConfig, precision: str):
+def train_step_fn(model, optimizer, cfg: ACTConfig, precision: str, device: str = "cpu"):
     def step(batch):
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+        with torch.autocast(device, dtype=torch.bfloat16, enabled=precision == "bf16"):
             out = model(batch)
             loss, logs = act_loss(out, batch, cfg)
         optimizer.zero_grad(set_to_none=True)
@@ -135,26 +135,30 @@ def timed(fn, iters: int, warmup: int = 1) -> tuple[float, float, float]:
     return statistics.median(walls), statistics.median(cpus), share
 
 
-def run_case(name: str, iters: int, control_iters: int, malloc_defaults: bool = False) -> dict:
-    """One case in this process: train step, control step, peak RSS."""
+def run_case(name: str, iters: int, control_iters: int, malloc_defaults: bool = False,
+             device: str = "cpu") -> dict:
+    """One case in this process: train step, control step, peak RSS (and on CUDA peak GPU memory)."""
     preset, overrides, precision = CASES[name]
     cfg = make_config(preset, **overrides)
     cameras = cfg.cameras
     if not malloc_defaults:
         keep_freed_memory()  # as the trainer does on the CPU
     torch.manual_seed(0)
-    model = build_act(cfg).train()
+    model = build_act(cfg).to(device).train()
     optimizer = torch.optim.AdamW(model.param_groups(cfg.lr, cfg.lr_backbone, cfg.weight_decay), fused=True)
-    batch = synthetic_batch(cfg, cfg.batch_size, seed=0)
-    step = train_step_fn(model, optimizer, cfg, precision)
+    batch = {key: value.to(device) for key, value in synthetic_batch(cfg, cfg.batch_size, seed=0).items()}
+    step = train_step_fn(model, optimizer, cfg, precision, device)
+    # a GPU runs asynchronously: each timed call waits for its kernels
+    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
     for _ in range(2):  # warm-up: first allocations, oneDNN primitives, the heap settling
         step(batch)
+    sync()
     faults = minor_page_faults()
-    train_wall, train_cpu, train_others = timed(lambda: step(batch), iters, warmup=0)
+    train_wall, train_cpu, train_others = timed(lambda: (step(batch), sync()), iters, warmup=0)
     train_faults = (minor_page_faults() - faults) / iters
 
     stats = {key: {"mean": [0.0] * 14, "std": [1.0] * 14} for key in ("qpos", "action")}
-    policy = ACTPolicy(model, cfg, stats, temporal_ensemble_m=0.01, precision=precision)
+    policy = ACTPolicy(model, cfg, stats, temporal_ensemble_m=0.01, device=device, precision=precision)
     rng = np.random.default_rng(0)
     h, w = cfg.image_size
     obs = {"qpos": rng.normal(size=14),
@@ -167,6 +171,7 @@ def run_case(name: str, iters: int, control_iters: int, malloc_defaults: bool = 
         "control_ms": 1e3 * control_wall, "control_cpu_ms": 1e3 * control_cpu,
         "others_pct": 100 * max(train_others, control_others),
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        **({"peak_gpu_gb": torch.cuda.max_memory_allocated() / 2**30} if device == "cuda" else {}),
     }
 
 
@@ -315,6 +320,8 @@ def parse_args() -> argparse.Namespace:
                                                  "in fp32 and bf16 autocast")
     parser.add_argument("--malloc-defaults", action="store_true",
                         help="leave glibc's malloc settings alone (alohakit.memory not applied), for comparison")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                        help="where to time our cases (cuda: one GPU; LeRobot and the curve check stay on the CPU)")
     parser.add_argument("--one-case", help=argparse.SUPPRESS)  # internal: run one case, print JSON
     return parser.parse_args()
 
@@ -326,7 +333,7 @@ def time_cases(args: argparse.Namespace) -> dict[str, dict]:
     results = {}
     for name in args.cases:
         cmd = [sys.executable, __file__, "--one-case", name, "--threads", str(args.threads),
-               "--iters", str(args.iters), "--control-iters", str(args.control_iters)]
+               "--iters", str(args.iters), "--control-iters", str(args.control_iters), "--device", args.device]
         cmd += ["--malloc-defaults"] if args.malloc_defaults else []
         out = subprocess.run(cmd, capture_output=True, text=True)
         if out.returncode != 0:
@@ -335,7 +342,8 @@ def time_cases(args: argparse.Namespace) -> dict[str, dict]:
         r = results[name] = json.loads(out.stdout.strip().splitlines()[-1])
         print(f"{name:22} {r['train_s']:12.2f} {r['train_cpu_s']:8.2f} {r['control_ms']:11.1f} "
               f"{r['control_cpu_ms']:9.1f} {r['peak_rss_gb']:8.2f} {r['others_pct']:8.0f} "
-              f"{r['train_faults']:11.0f}", flush=True)
+              f"{r['train_faults']:11.0f}" + (f"  GPU {r['peak_gpu_gb']:.1f} GB" if "peak_gpu_gb" in r else ""),
+              flush=True)
     busy = [name for name, r in results.items() if r["others_pct"] > 5]
     if busy:
         print(f"warning: other processes used the CPUs while timing {busy}; rerun those on a quiet machine")
@@ -392,7 +400,7 @@ def main() -> int:
     args = parse_args()
     torch.set_num_threads(args.threads)
     if args.one_case:
-        print(json.dumps(run_case(args.one_case, args.iters, args.control_iters, args.malloc_defaults)))
+        print(json.dumps(run_case(args.one_case, args.iters, args.control_iters, args.malloc_defaults, args.device)))
         return 0
     print(f"torch {torch.__version__}, {args.threads} threads; the machine may be shared: medians, "
           f"wall and CPU time\n")
