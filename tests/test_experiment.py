@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 
 import pytest
 
 from alohakit.cli import main
 from alohakit.experiment.aggregate import aggregate, groups
-from alohakit.experiment.runner import Backend, run_grid
+from alohakit.experiment.runner import PROBE_STEPS, Backend, run_grid
 from alohakit.experiment.spec import SpecError, load_spec, parse_spec
 from alohakit.metrics import wilson_interval
 
@@ -193,6 +194,40 @@ def test_an_interrupted_cell_resumes_its_training(tmp_path):
     assert [(c["train"], c["resume"]) for c in trains] == [
         ("act__seed0", False), ("act__seed0", True), ("act__seed1", False), ("k__seed0", False), ("k__seed1", False)]
     assert len(list(out.glob("cells/*/result.json"))) == 4
+
+
+def timed_train(cell, data, run_dir, steps, resume):
+    """A policy with a slow first stage (as BYOL before BeT's GPT) and 0.25 s gradient steps."""
+    fake_train(cell, data, run_dir, steps, resume)
+    if not resume:
+        (Path(run_dir) / "train_state.pt").write_text("")
+        time.sleep(0.2)  # the first stage: 0.01 s a probe step if it were counted
+    return 0.25
+
+
+def test_a_minutes_budget_counts_the_gradient_steps_alone(tmp_path):
+    spec = load_spec(write(tmp_path, SPEC.replace("steps = 10\n", "minutes = 5\n")
+                           .replace('sweep = {chunk_size = [1, 10, 50]}', '').replace("seeds = [0, 1]", "seeds = [0]")))
+    out = tmp_path / "out"
+    backend = Backend(record=fake_record, train=timed_train, evaluate=fake_evaluate)
+    run_grid(spec, out, backend, log=lambda line: None)
+    budget = json.loads((out / "cells" / "act__seed0" / "budget.json").read_text())
+    assert budget["steps"] == 5 * 60 / 0.25 and budget["step_s"] == 0.25
+    trains = [(c["steps"], c["resume"]) for c in calls(out) if c.get("train") == "act__seed0"]
+    assert trains == [(PROBE_STEPS, False), (1200, True)]  # the probe's run continues to the budget
+    assert json.loads((out / "cells" / "act__seed0" / "result.json").read_text())["steps"] == 1200
+
+
+def test_only_the_chosen_cells_run_and_the_finished_ones_stay_in_the_results(tmp_path):
+    spec = load_spec(write(tmp_path, SPEC))
+    out = tmp_path / "out"
+    first = run_grid(spec, out, FAKE, log=lambda line: None, only=["act__*"])
+    assert [r["cell"] for r in first] == ["act__seed0", "act__seed1"]
+    second = run_grid(spec, out, FAKE, log=lambda line: None, only=["k__chunk_size=10__seed1"])
+    assert [r["cell"] for r in second] == ["act__seed0", "act__seed1", "k__chunk_size=10__seed1"]
+    assert [c["train"] for c in calls(out) if "train" in c] == ["act__seed0", "act__seed1", "k__chunk_size=10__seed1"]
+    with pytest.raises(ValueError, match=r"no cell of .*spec.toml matches bet__\*; its cells: act__seed0, "):
+        run_grid(spec, out, FAKE, log=lambda line: None, only=["bet__*"])
 
 
 def test_aggregate_matches_hand_computed_figures(tmp_path):

@@ -81,6 +81,8 @@ def test_saved_checkpoint_gives_the_same_actions(tmp_path, write_episodes):
     direct = ACTPolicy(result.model, policy, load_run(tmp_path / "run").stats)
     obs = _obs(paths[0])
     np.testing.assert_array_equal(loaded.select_action(obs), direct.select_action(obs))
+    assert result.step_seconds > 0  # steps 2-3 timed (what a minutes budget converts with)
+    assert train(policy, _cfg(data, 4, val_every=0), tmp_path / "run", resume=True).step_seconds is None  # 1 step
     # Without validation the best checkpoint is the last.
     best, last = load_file(tmp_path / "run" / "best.safetensors"), load_file(tmp_path / "run" / "last.safetensors")
     assert all(torch.equal(best[k], last[k]) for k in last)

@@ -14,6 +14,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "rerun resumes it (default: runs/<spec name>)")
     parser.add_argument("--jobs", type=int, default=1, help="cells trained at once, each in its own process "
                         f"with cores/jobs torch threads (default 1; this machine has {os.cpu_count()} cores)")
+    parser.add_argument("--cells", nargs="+", default=(), metavar="GLOB",
+                        help="run only the cells whose id matches one of these patterns (e.g. 'bet__*'; "
+                        "--check lists the ids); cells finished earlier stay in the table")
     parser.add_argument("--check", action="store_true", help="only check the spec and list its cells")
 
 
@@ -36,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from alohakit.experiment.runner import LIBRARY, run_grid
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    results = run_grid(spec, out, LIBRARY, jobs=args.jobs)
+    results = run_grid(spec, out, LIBRARY, jobs=args.jobs, only=args.cells)
     summary = aggregate(spec.name, results, out)
     print(f"{out / 'results.md'}, {out / 'results.json'}" + "".join(f", {p}" for p in summary["plots"]))
     if summary["failed"]:

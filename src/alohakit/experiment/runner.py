@@ -19,13 +19,14 @@ test results JSON records it (settings.selection.mode).
 from __future__ import annotations
 
 import concurrent.futures
+import fnmatch
 import json
 import multiprocessing
 import os
 import time
 import traceback
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,9 +41,9 @@ class Backend:
     """What the runner calls; tests inject fast fakes (module-level, so picklable).
 
     record(out_dir, recipe) records a recipe's folder (resumable); train(cell, data_dir,
-    run_dir, steps, resume) trains; evaluate(cell, run_dir, checkpoint, mode, seed,
-    episodes, out, episode_len, seed_set, selection) evaluates and returns the results dict
-    (as run_eval); seed_set is "validation" or "test", selection (test only) what was
+    run_dir, steps, resume) trains and returns its seconds per gradient step or None;
+    evaluate(cell, run_dir, checkpoint, mode, seed, episodes, out, episode_len, seed_set,
+    selection) evaluates and returns the results dict (as run_eval); seed_set is "validation" or "test", selection (test only) what was
     chosen on which seeds."""
 
     record: Callable[..., Any]
@@ -124,17 +125,20 @@ def _has_state(run: Path) -> bool:
 
 def _steps(cell: Cell, where: Path, data: Path, run: Path, backend: Backend) -> int:
     """The cell's step budget; a minutes budget is measured once (budget.json) by a short
-    first run of PROBE_STEPS, whose run the full training then resumes."""
+    first run of PROBE_STEPS, whose run the full training then resumes. The rate is that of
+    the gradient steps alone (TrainResult.step_seconds): data loading, a BYOL stage that
+    runs first (VINN, BeT) and the first step's warm-up are not part of the budget."""
     if cell.minutes is None:
         return cell.steps
     path = where / "budget.json"
     if path.exists():
         return _read(path)["steps"]
     started = time.monotonic()
-    backend.train(cell, str(data), str(run), PROBE_STEPS, _has_state(run))
-    seconds = max(time.monotonic() - started, 1e-6)
-    steps = max(PROBE_STEPS, int(cell.minutes * 60 / seconds * PROBE_STEPS))
-    write_json(path, {"minutes": cell.minutes, "probe_steps": PROBE_STEPS, "probe_s": seconds, "steps": steps})
+    step_seconds = backend.train(cell, str(data), str(run), PROBE_STEPS, _has_state(run))
+    if not step_seconds:  # a backend that does not time its steps: the whole call
+        step_seconds = (time.monotonic() - started) / PROBE_STEPS
+    steps = max(PROBE_STEPS, int(cell.minutes * 60 / max(step_seconds, 1e-9)))
+    write_json(path, {"minutes": cell.minutes, "probe_steps": PROBE_STEPS, "step_s": step_seconds, "steps": steps})
     return steps
 
 
@@ -172,24 +176,37 @@ def record_data(spec: Spec, out: Path, backend: Backend, log: Callable[[str], No
 
 
 def run_grid(spec: Spec, out: str | os.PathLike, backend: Backend, jobs: int = 1,
-             log: Callable[[str], None] = print) -> list[dict[str, Any]]:
-    """Every cell's result (or error), in spec order; finished cells are read, not rerun."""
+             log: Callable[[str], None] = print, only: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """Every cell's result (or error), in spec order; finished cells are read, not rerun.
+
+    With `only` (glob patterns of cell ids), the other cells are not run: those finished
+    earlier are still read into the results, the rest are left out of them."""
     out = Path(out)
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
-    failed_data = record_data(spec, out, backend, log)
+    chosen = [c for c in spec.cells if not only or any(fnmatch.fnmatchcase(c.id, p) for p in only)]
+    chosen_ids = {c.id for c in chosen}
+    if not chosen:
+        raise ValueError(f"no cell of {spec.path} matches {', '.join(only)}; its cells: "
+                         f"{', '.join(c.id for c in spec.cells)}")
+    finished = {c.id: _read(cell_dir(out, c) / "result.json") for c in spec.cells
+                if (cell_dir(out, c) / "result.json").exists()}
+    failed_data = record_data(replace(spec, cells=chosen), out, backend, log)
     results: dict[str, dict[str, Any]] = {}
     todo = []
     for cell in spec.cells:
-        if (cell_dir(out, cell) / "result.json").exists():
-            results[cell.id] = _read(cell_dir(out, cell) / "result.json")
+        if cell.id in finished:
+            results[cell.id] = finished[cell.id]
+        elif cell.id not in chosen_ids:
+            continue
         elif cell.data.name in failed_data:
             results[cell.id] = {"cell": cell.id, "index": cell.index,
                                 "error": f"its data {cell.data.name!r} could not be recorded: "
                                          f"{failed_data[cell.data.name]}"}
         else:
             todo.append(cell)
-    log(f"{len(spec.cells)} cells: {len(results)} done or without data, {len(todo)} to run")
+    log(f"{len(spec.cells)} cells: {len(results)} done or without data, {len(todo)} to run"
+        + (f", {len(spec.cells) - len(results) - len(todo)} not chosen" if only else ""))
     threads = max(1, (os.cpu_count() or 1) // jobs) if jobs > 1 else 0
     if jobs == 1:
         for cell in todo:
@@ -206,7 +223,7 @@ def run_grid(spec: Spec, out: str | os.PathLike, backend: Backend, jobs: int = 1
             except BaseException:
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise
-    return [results[c.id] for c in spec.cells]
+    return [results[c.id] for c in spec.cells if c.id in results]
 
 
 def _log_cell(result: dict[str, Any], log: Callable[[str], None]) -> None:
@@ -238,7 +255,8 @@ def library_record(out_dir: str, recipe: dict[str, Any]) -> None:
     record(out_dir, config, progress=False)
 
 
-def library_train(cell: Cell, data: str, run_dir: str, steps: int, resume: bool) -> None:
+def library_train(cell: Cell, data: str, run_dir: str, steps: int, resume: bool) -> float | None:
+    """Trains the cell; the seconds per gradient step it measured (None if it could not)."""
     from alohakit.experiment.spec import _typed
     from alohakit.train_config import TrainConfig
 
@@ -248,8 +266,7 @@ def library_train(cell: Cell, data: str, run_dir: str, steps: int, resume: bool)
         from alohakit.policies.config import make_config
         from alohakit.train import train
 
-        train(make_config(cell.preset, **_typed(cell.overrides)), cfg, run_dir, resume=resume)
-        return
+        return train(make_config(cell.preset, **_typed(cell.overrides)), cfg, run_dir, resume=resume).step_seconds
     from alohakit.policies.baselines.configs import make_baseline_config
     from alohakit.policies.baselines.registry import BYOL_STAGE
     from alohakit.train_baselines import train_baseline
@@ -260,7 +277,7 @@ def library_train(cell: Cell, data: str, run_dir: str, steps: int, resume: bool)
         byol = make_baseline_config("byol", cell.preset, **{"cameras": policy.cameras,
                                                              "image_size": policy.image_size,
                                                              **_typed(cell.byol)})
-    train_baseline(cell.policy, policy, cfg, run_dir, resume=resume, byol=byol)
+    return train_baseline(cell.policy, policy, cfg, run_dir, resume=resume, byol=byol).step_seconds
 
 
 def library_evaluate(cell: Cell, run_dir: str, checkpoint: str, mode: str, seed: int, episodes: int, out: str,

@@ -22,6 +22,7 @@ import dataclasses
 import logging
 import math
 import os
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -83,6 +84,9 @@ class TrainResult:
         best_success: Highest validation success rate (-1 without rollouts).
         log_names: The names of the history's columns after the step.
         model: The trained model (not DDP-wrapped), as saved in last.safetensors.
+        step_seconds: Mean wall time of this call's steps after its first (which pays the
+            warm-up), their validations and saves included; None under two steps. What a
+            minutes budget is converted with (alohakit.experiment.runner).
     """
 
     run_dir: Path
@@ -92,6 +96,7 @@ class TrainResult:
     model: torch.nn.Module | None = None
     best_success: float = -1.0
     log_names: tuple[str, ...] = ("loss", "l1", "kl")
+    step_seconds: float | None = None
 
     def summary(self, last: int = 50) -> str:
         """The figures a run compares, side by side: train (mean of the last `last` steps) and
@@ -323,8 +328,11 @@ def _train(run: _Run) -> TrainResult:
     cfg, dist = run.cfg, run.dist
     progress = Progress(run)
     step, saved = run.start, -1
+    first = now = None  # (step, time) when this call's first step was done; the time of its last
     with StopRequest() as stop:
         for step, logs in _optimizer_steps(run):
+            now = time.perf_counter()
+            first = first or (step, now)
             last = step == cfg.steps
             progress.train(step, logs, flush=step % cfg.log_every == 0 or last
                            or (dist.world_size == 1 and stop.requested))
@@ -342,6 +350,7 @@ def _train(run: _Run) -> TrainResult:
                 progress.close()
                 raise KeyboardInterrupt(f"stopped at step {step}; continue with --resume")
     progress.close()
+    step_seconds = (now - first[1]) / (step - first[0]) if first is not None and step > first[0] else None
     if saved != step:
         run.save_last(step)
     if dist.main:
@@ -351,4 +360,4 @@ def _train(run: _Run) -> TrainResult:
         if run.history.get("success"):
             plot_success(run.history["success"], run.run_dir / SUCCESS_PLOT_FILE)
     return TrainResult(run_dir=run.run_dir, step=step, history=run.history, best_val=run.best_val, model=run.core,
-                       best_success=run.best_success, log_names=run.log_names)
+                       best_success=run.best_success, log_names=run.log_names, step_seconds=step_seconds)
