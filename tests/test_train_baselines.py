@@ -100,6 +100,24 @@ def test_resume_keeps_the_finished_byol_stage(tmp_path, data):
     assert cli_main(["train", "--policy", "rt1", "--out", str(run), "--steps", "6", "--resume"]) == 2
 
 
+def test_a_shared_byol_stage_is_trained_once_and_refused_for_other_settings(tmp_path, data):
+    shared = tmp_path / "byol"
+    assert _train("vinn", data, tmp_path / "vinn", "--byol-dir", str(shared)) == 0
+    assert not (tmp_path / "vinn" / "byol").exists()
+    stage = json.loads((shared / "stage.json").read_text())
+    assert stage["seed"] == 0 and stage["byol"]["epochs"] == 1 and len(stage["train_episodes"]) == 2
+    trained = (shared / "model.safetensors").stat().st_mtime_ns
+    assert _train("bet", data, tmp_path / "bet", "--byol-dir", str(shared)) == 0  # the same stage: kept
+    assert (shared / "model.safetensors").stat().st_mtime_ns == trained
+    vinn, bet = load_policy(tmp_path / "vinn", "best"), load_policy(tmp_path / "bet", "best")
+    for a, b in zip(vinn.model.encoder.state_dict().values(), bet.model.encoder.state_dict().values()):
+        assert torch.equal(a, b)
+    # another seed is another BYOL training: refused, naming what differs
+    assert _train("vinn", data, tmp_path / "other", "--byol-dir", str(shared), "--seed", "1") == 2
+    assert not (tmp_path / "other" / "best.safetensors").exists()
+    assert _train("convmlp", data, tmp_path / "c", "--byol-dir", str(shared)) == 2  # it has no BYOL stage
+
+
 def test_eval_runs_a_convmlp_run_and_refuses_ensembling_for_rt1(tmp_path, data, capsys):
     run = tmp_path / "run"
     assert _train("convmlp", data, run) == 0

@@ -15,13 +15,18 @@ Per baseline (Zhao et al. 2023, Sec. VI and Appendix):
 * rt1: uniform action bins from the data, AdamW over windows of camera frames.
 
 A finished stage (RUN/byol/ with save_baseline's config.json) is never redone; an
-unfinished one continues from its own train state on ``--resume``. This module sits a
+unfinished one continues from its own train state on ``--resume``. Runs whose BYOL stage
+would be the same (VINN and BeT, or VINN's chunk sizes, on one split and seed) can name one
+shared folder for it (``byol_dir``): the first trains it under a lock, the others wait and
+reuse it. This module sits a
 layer above alohakit.train (it reuses that module's loop), beside alohakit.evaluate_run.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import fcntl
+import json
 import logging
 import math
 import os
@@ -55,6 +60,9 @@ from alohakit.train_config import TrainConfig
 
 __all__ = ["train_baseline"]
 
+#: In a BYOL stage's folder: what it was trained for (_stage_identity), and the lock its trainer holds.
+STAGE_FILE, STAGE_LOCK_FILE = "stage.json", "stage.lock"
+
 logger = logging.getLogger(__name__)
 
 
@@ -70,6 +78,7 @@ class _Job:
     device: torch.device
     resume: bool
     byol: BYOLConfig | None
+    byol_dir: Path
 
     def restoring(self, run_dir: Path) -> bool:
         """Whether the stage in `run_dir` continues from its saved train state."""
@@ -87,7 +96,8 @@ class _Job:
 
 
 def train_baseline(name: str, cfg: BaselineConfig, train: TrainConfig, run_dir: str | os.PathLike,
-                   resume: bool = False, byol: BYOLConfig | None = None) -> TrainResult:
+                   resume: bool = False, byol: BYOLConfig | None = None,
+                   byol_dir: str | os.PathLike | None = None) -> TrainResult:
     """Train baseline `name` with config `cfg` into `run_dir` (see the module docstring).
 
     Args:
@@ -99,10 +109,14 @@ def train_baseline(name: str, cfg: BaselineConfig, train: TrainConfig, run_dir: 
         resume: Continue the run in `run_dir`: finished stages are kept, the unfinished one
             continues from its train state.
         byol: The BYOL stage's config (VINN and BeT).
+        byol_dir: The BYOL stage's folder if not RUN/byol: one several runs share, each
+            using it if a run of the same data, training episodes, seed, precision, device
+            and BYOL config trained (or began) it, and training (or continuing) it otherwise.
 
     Raises:
         ValueError: bad data or settings (as `alohakit.train.train`), a missing BYOL config,
-            several processes (the baselines train in one).
+            several processes (the baselines train in one), a shared BYOL folder trained for
+            other settings.
         KeyboardInterrupt: after Ctrl-C, once the stage's last checkpoint and train state are saved.
     """
     if name not in BASELINES:
@@ -118,15 +132,17 @@ def train_baseline(name: str, cfg: BaselineConfig, train: TrainConfig, run_dir: 
     prepared = prepare_run(cfg, dataclasses.asdict(train), run_dir, resume, write=True, name=name, stages=stages)
     if device.type == "cpu":
         keep_freed_memory()
-    job = _Job(name, prepared.config, train, run_dir, prepared, device, resume, byol)
+    byol_dir = stage_dir(run_dir, "byol") if byol_dir is None else Path(byol_dir)
+    job = _Job(name, prepared.config, train, run_dir, prepared, device, resume, byol, byol_dir)
     return {"convmlp": _convmlp, "vinn": _vinn, "bet": _bet, "rt1": _rt1}[name](job)
 
 
 def _fit(job: _Job, model: torch.nn.Module, optimizer: torch.optim.Optimizer, datasets, loss: Callable,
          log_names: tuple[str, ...], stage: tuple[Path, TrainConfig, BaselineConfig] | None = None,
-         after_step: Callable[[], None] | None = None) -> TrainResult:
+         after_step: Callable[[], None] | None = None, restoring: bool | None = None) -> TrainResult:
     """Gradient steps through alohakit.train's loop (the policy's, or a `stage`'s: its run
-    directory, steps and config), continuing the saved train state on resume."""
+    directory, steps and config), continuing the saved train state on resume (or when
+    `restoring` says so)."""
     run_dir, train, cfg = stage or (job.run_dir, job.train, job.cfg)
     train_ds, val_ds, in_memory = datasets
     dist = Dist.from_env()
@@ -136,7 +152,7 @@ def _fit(job: _Job, model: torch.nn.Module, optimizer: torch.optim.Optimizer, da
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, _constant)
     run = _Run(run_dir, train, cfg, dist, job.device, model, model, optimizer, scheduler, None, validation,
                loss=loss, log_names=log_names, after_step=after_step)
-    if job.restoring(run_dir):
+    if job.restoring(run_dir) if restoring is None else restoring:
         _restore(run)
     run.loader = _loader(train_ds, run, in_memory)
     return _train(run)
@@ -222,24 +238,55 @@ def _vinn(job: _Job) -> TrainResult:
 
 def _byol_encoder(job: _Job) -> tuple[dict[str, torch.Tensor], dict[str, list[list[float]]]]:
     """The BYOL-trained ImageEncoder's state dict and the stage's loss history; the stage is
-    trained into RUN/byol/ unless it is finished there."""
+    trained into job.byol_dir unless it is finished there."""
     from alohakit.policies.baselines.byol import byol_loss, byol_optimizer
 
-    stage, cfg = stage_dir(job.run_dir, "byol"), job.byol
-    if not (stage / CONFIG_FILE).is_file():
-        frames = job.datasets(cfg, chunk_size=1)
-        steps = max(1, math.ceil(cfg.epochs * len(frames[0]) / cfg.batch_size))
-        logger.info("BYOL stage: %d epochs of %d frames, %d steps into %s", cfg.epochs, len(frames[0]), steps, stage)
-        model = job.model("byol", cfg, job.restoring(stage)).to(job.device)
-        result = _fit(job, model, byol_optimizer(model, cfg), frames, lambda out, batch: byol_loss(out, batch, cfg),
-                      ("loss",), (stage, dataclasses.replace(job.train, steps=steps), cfg),
-                      after_step=model.update_moving_average)
-        save_baseline(stage, "byol", result.model.cpu(), cfg)  # its config.json last: the stage is done
-    else:
-        logger.info("BYOL stage: finished in %s, kept", stage)
-    model, _ = load_baseline(stage)
-    history = load_train_state(train_state_path(stage))["history"]
+    stage, cfg = job.byol_dir, job.byol
+    shared = stage != stage_dir(job.run_dir, "byol")
+    stage.mkdir(parents=True, exist_ok=True)
+    with open(stage / STAGE_LOCK_FILE, "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another run training this shared stage: wait for it
+        _claim_stage(stage, _stage_identity(job))
+        if not (stage / CONFIG_FILE).is_file():
+            frames = job.datasets(cfg, chunk_size=1)
+            steps = max(1, math.ceil(cfg.epochs * len(frames[0]) / cfg.batch_size))
+            logger.info("BYOL stage: %d epochs of %d frames, %d steps into %s", cfg.epochs, len(frames[0]), steps,
+                        stage)
+            # a shared stage is continued by whichever run comes next, resumed or not
+            restoring = train_state_path(stage).is_file() if shared else job.restoring(stage)
+            model = job.model("byol", cfg, restoring).to(job.device)
+            result = _fit(job, model, byol_optimizer(model, cfg), frames,
+                          lambda out, batch: byol_loss(out, batch, cfg), ("loss",),
+                          (stage, dataclasses.replace(job.train, steps=steps), cfg),
+                          after_step=model.update_moving_average, restoring=restoring)
+            save_baseline(stage, "byol", result.model.cpu(), cfg)  # its config.json last: the stage is done
+        else:
+            logger.info("BYOL stage: finished in %s, kept", stage)
+        model, _ = load_baseline(stage)
+        history = load_train_state(train_state_path(stage))["history"]
     return model.encoder.state_dict(), history
+
+
+def _stage_identity(job: _Job) -> dict[str, object]:
+    """What makes two runs' BYOL stages the same training."""
+    return {"data_dir": str(Path(job.train.data_dir).resolve()),
+            "train_episodes": [info.name for info in job.prepared.train_episodes],
+            "seed": job.train.seed, "precision": job.train.precision, "device": job.device.type,
+            "byol": job.byol.to_dict()}
+
+
+def _claim_stage(stage: Path, identity: dict[str, object]) -> None:
+    """Write STAGE_FILE into a new stage; refuse a stage begun for other settings."""
+    path = stage / STAGE_FILE
+    if not path.is_file():  # a new stage, or one written before STAGE_FILE existed
+        if not (stage / CONFIG_FILE).is_file():
+            path.write_text(json.dumps(identity, indent=1) + "\n")
+        return
+    stored = json.loads(path.read_text())
+    differ = [key for key in identity if stored.get(key) != identity[key]]
+    if differ:
+        raise ValueError(f"the BYOL stage in {stage} was trained for other settings ({', '.join(differ)} differ, "
+                         f"see {path}); give this run its own byol_dir or remove that folder")
 
 
 def _actions(dataset) -> np.ndarray:

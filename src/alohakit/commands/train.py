@@ -40,6 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=float, help="learning rate of the transformer (default: the preset's)")
     parser.add_argument("--backbone-weights", help="local torchvision resnet18 state dict to start the "
                         "backbone from (ImageNet weights cannot be downloaded here; vinn, bet: BYOL's)")
+    parser.add_argument("--byol-dir", metavar="DIR", help="vinn, bet: the BYOL stage's folder (default "
+                        "OUT/byol). Runs whose stage is the same training (one data, split, seed and BYOL "
+                        "config: VINN and BeT, VINN's chunk sizes) can share one: the first trains it, the "
+                        "others reuse it, a folder of other settings is refused. Give it again with --resume")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="override an ACTConfig field, e.g. --set chunk_size=50 --set cameras=top,angle "
                         "--set image_size=240,320 (repeatable)")
@@ -148,6 +152,8 @@ def _check(args: argparse.Namespace) -> None:
             raise ValueError(f"{option} must be {what}, got {value}")
     if args.select == "success" and not args.eval_every:
         raise ValueError("--select success needs --eval-every N (success on validation rollouts)")
+    if args.byol_dir is not None and args.policy not in BYOL_STAGE:
+        raise ValueError(f"--byol-dir: only {' and '.join(BYOL_STAGE)} have a BYOL stage, not {args.policy}")
     if args.eval_every and args.policy != "act":
         raise ValueError(f"--eval-every: success during training is measured for ACT only, not {args.policy}")
     if args.steps is None and args.policy != "vinn":
@@ -242,7 +248,8 @@ def run(args: argparse.Namespace) -> int:
         from alohakit.train_baselines import train_baseline
 
         policy, byol = _baseline_configs(args, stored)
-        result = train_baseline(args.policy, policy, cfg, args.out, resume=args.resume, byol=byol)
+        result = train_baseline(args.policy, policy, cfg, args.out, resume=args.resume, byol=byol,
+                                byol_dir=args.byol_dir)
     if args.policy == "vinn":
         print(f"fitted vinn (BYOL stage, memory, k) into {args.out}: validation L1 {result.best_val:.4f}")
     else:

@@ -6,7 +6,8 @@ minutes budget came to), ``trained.json`` (training finished), ``val/<checkpoint
 seeds), ``result.json`` (written atomically last: a cell with it is never rerun) or
 ``error.json`` (the cell crashed; a rerun tries it again). Every step checks for its file
 first, so a rerun after Ctrl-C or a crash continues where the cell stopped, its training
-with ``resume=True``.
+with ``resume=True``. OUT/byol/<data>__seed<n>__<hash>/ is the BYOL stage the VINN and BeT
+cells of one data, seed and BYOL config share (trained once, by whichever comes first).
 
 The protocol: training episodes (the data), validation rollouts (seeds from the cell's
 split_seed, default the protocol's validation set from 200000) choose the checkpoint and
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import fnmatch
+import hashlib
 import json
 import multiprocessing
 import os
@@ -272,12 +274,17 @@ def library_train(cell: Cell, data: str, run_dir: str, steps: int, resume: bool)
     from alohakit.train_baselines import train_baseline
 
     policy = make_baseline_config(cell.policy, cell.preset, **_typed(cell.overrides))
-    byol = None
+    byol = byol_dir = None
     if cell.policy in BYOL_STAGE:
         byol = make_baseline_config("byol", cell.preset, **{"cameras": policy.cameras,
                                                              "image_size": policy.image_size,
                                                              **_typed(cell.byol)})
-    return train_baseline(cell.policy, policy, cfg, run_dir, resume=resume, byol=byol).step_seconds
+        # one BYOL stage for the cells it is the same training in (VINN and BeT, VINN's
+        # chunk sizes): OUT/byol/, beside OUT/cells/<id>/run; train_baseline checks the rest
+        digest = hashlib.sha1(json.dumps([byol.to_dict(), cell.device], sort_keys=True).encode()).hexdigest()[:10]
+        byol_dir = Path(run_dir).parents[2] / "byol" / f"{cell.data.name}__seed{cell.seed}__{digest}"
+    return train_baseline(cell.policy, policy, cfg, run_dir, resume=resume, byol=byol,
+                          byol_dir=byol_dir).step_seconds
 
 
 def library_evaluate(cell: Cell, run_dir: str, checkpoint: str, mode: str, seed: int, episodes: int, out: str,
