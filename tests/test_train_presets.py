@@ -10,7 +10,7 @@ import torch
 
 from alohakit.cli import main as cli_main
 from alohakit.data.hdf5 import EpisodeFile
-from alohakit.devices import resolve_precision
+from alohakit.devices import has_fast_bf16, resolve_precision
 from alohakit.policies.act import build_act
 from alohakit.policies.config import make_config, preset_warning
 from alohakit.train import TrainConfig, load_policy, train
@@ -104,6 +104,14 @@ def test_resolve_precision(monkeypatch):
     assert resolve_precision("auto", cpu) == "fp32"
     with pytest.raises(ValueError, match="precision must be one of"):
         resolve_precision("fp16", cpu)
+
+
+@pytest.mark.parametrize("amx, avx512_bf16, expected", [(True, False, True), (False, True, True), (False, False, False)])
+def test_a_cpu_has_fast_bf16_with_amx_or_avx512_bf16(monkeypatch, amx, avx512_bf16, expected):
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
+    assert has_fast_bf16(torch.device("cpu")) is expected
 
 
 def test_l1_and_kl_are_logged_apart_and_the_summary_compares_like_with_like(tmp_path, write_episodes):

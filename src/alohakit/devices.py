@@ -40,15 +40,19 @@ TRAIN_PRECISIONS = ("auto", "fp32", "bf16")
 
 def has_fast_bf16(device: torch.device) -> bool:
     """Whether `device` computes bf16 in hardware: a CUDA GPU with bf16 (Ampere or later), a
-    CPU with AMX tiles (torch reports it as its CPU capability or ``_is_amx_tile_supported``)."""
+    CPU with AMX tiles or with AVX512-BF16 (e.g. AMD Zen 4, where the cpu preset's bf16
+    training step is also faster than fp32: README, "ACT speed"). torch reports these as
+    ``torch.cpu._is_amx_tile_supported`` / ``_is_avx512_bf16_supported`` or in its CPU
+    capability."""
     import torch
 
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported()
     if device.type == "cpu":
-        amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
-        if amx is not None and amx():
-            return True
+        for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+            supported = getattr(torch.cpu, probe, None)
+            if supported is not None and supported():
+                return True
         return "AMX" in str(torch.backends.cpu.get_cpu_capability()).upper()
     return False
 

@@ -50,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", choices=DEVICES,
                         help="where to train (auto: cuda, then mps, then cpu)")
     parser.add_argument("--precision", choices=TRAIN_PRECISIONS,
-                        help="auto (default): bf16 autocast where the hardware has it (CPU AMX, CUDA bf16), "
+                        help="auto (default): bf16 autocast where the hardware has it (CPU AMX or AVX512-BF16, CUDA bf16), "
                         "else fp32; weights stay fp32; the run stores the resolved one (--resume: the run's)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out exactly where its last checkpoint left off")
