@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -228,6 +231,39 @@ def test_only_the_chosen_cells_run_and_the_finished_ones_stay_in_the_results(tmp
     assert [c["train"] for c in calls(out) if "train" in c] == ["act__seed0", "act__seed1", "k__chunk_size=10__seed1"]
     with pytest.raises(ValueError, match=r"no cell of .*spec.toml matches bet__\*; its cells: act__seed0, "):
         run_grid(spec, out, FAKE, log=lambda line: None, only=["bet__*"])
+
+
+def stoppable_train(cell, data, run_dir, steps, resume):
+    """Trains until a stop signal, as alohakit.train does: saves, then KeyboardInterrupt."""
+    from alohakit.process_group import StopRequest
+
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    with StopRequest() as stop:
+        (Path(run_dir) / "started").write_text("")
+        while not stop.requested:
+            time.sleep(0.01)
+    (Path(run_dir) / "train_state.pt").write_text("saved at a step boundary")
+    raise KeyboardInterrupt("stopped; continue with --resume")
+
+
+def test_sigterm_stops_the_worker_cells_which_save_first(tmp_path):
+    spec = load_spec(write(tmp_path, SPEC.replace('sweep = {chunk_size = [1, 10, 50]}', '')))
+    out = tmp_path / "out"
+    runs = [out / "cells" / f"{name}__seed{seed}" / "run" for name in ("act", "k") for seed in (0, 1)]
+
+    def terminate_once_training():
+        deadline = time.monotonic() + 120
+        while not all((r / "started").exists() for r in runs[:2]) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=terminate_once_training, daemon=True).start()
+    backend = Backend(record=fake_record, train=stoppable_train, evaluate=fake_evaluate)
+    with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
+        run_grid(spec, out, backend, jobs=2, log=lambda line: None)
+    # both running cells saved before their workers ended; the queued ones never started
+    assert [(r / "train_state.pt").exists() for r in runs] == [True, True, False, False]
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
 def test_aggregate_matches_hand_computed_figures(tmp_path):

@@ -25,6 +25,8 @@ import hashlib
 import json
 import multiprocessing
 import os
+import signal
+import threading
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -33,6 +35,9 @@ from pathlib import Path
 from typing import Any
 
 from alohakit.experiment.spec import TEST_SEED, Cell, DataSource, Spec, parse_mode
+
+#: OUT/<STOP_FILE> while a stopped grid waits for its workers: cells queued to them do not start.
+STOP_FILE = ".stopping"
 
 #: steps of the short first run that measures a minutes budget's step rate.
 PROBE_STEPS = 20
@@ -149,6 +154,8 @@ def _steps(cell: Cell, where: Path, data: Path, run: Path, backend: Backend) -> 
 
 def _guarded(cell: Cell, out: Path, backend: Backend, threads: int) -> dict[str, Any]:
     """run_cell, a crash turned into error.json and an {"error": ...} result."""
+    if (out / STOP_FILE).exists():  # the grid is stopping: a cell already queued does not start
+        raise KeyboardInterrupt(f"{cell.id}: not started, the grid was stopped")
     if threads:
         import torch
 
@@ -193,6 +200,7 @@ def run_grid(spec: Spec, out: str | os.PathLike, backend: Backend, jobs: int = 1
                          f"{', '.join(c.id for c in spec.cells)}")
     finished = {c.id: _read(cell_dir(out, c) / "result.json") for c in spec.cells
                 if (cell_dir(out, c) / "result.json").exists()}
+    (out / STOP_FILE).unlink(missing_ok=True)
     failed_data = record_data(replace(spec, cells=chosen), out, backend, log)
     results: dict[str, dict[str, Any]] = {}
     todo = []
@@ -216,16 +224,42 @@ def run_grid(spec: Spec, out: str | os.PathLike, backend: Backend, jobs: int = 1
             _log_cell(results[cell.id], log)
     else:
         context = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context) as pool:
+        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context) as pool, _TermAsInterrupt() as term:
             futures = {pool.submit(_guarded, cell, out, backend, threads): cell for cell in todo}
             try:
                 for future in concurrent.futures.as_completed(futures):
                     results[futures[future].id] = future.result()
                     _log_cell(results[futures[future].id], log)
             except BaseException:
+                if term.received:  # Ctrl-C reached the workers itself; a SIGTERM only us
+                    (out / STOP_FILE).write_text("")
+                    for process in list(pool._processes.values()):  # noqa: SLF001 (no public handle)
+                        process.terminate()  # a training saves at its next step and stops
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise
     return [results[c.id] for c in spec.cells if c.id in results]
+
+
+class _TermAsInterrupt:
+    """SIGTERM raises KeyboardInterrupt in the main process while cells run in workers, so
+    the workers are stopped (and save) rather than left training without a parent."""
+
+    def __init__(self) -> None:
+        self.received = False
+        self._previous = None
+
+    def _handle(self, signum, frame) -> None:
+        self.received = True
+        raise KeyboardInterrupt("SIGTERM: the running cells were stopped; rerun the command to resume them")
+
+    def __enter__(self) -> _TermAsInterrupt:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGTERM, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGTERM, self._previous)
 
 
 def _log_cell(result: dict[str, Any], log: Callable[[str], None]) -> None:
