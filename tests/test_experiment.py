@@ -266,6 +266,30 @@ def test_sigterm_stops_the_worker_cells_which_save_first(tmp_path):
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
+def one_step_train(cell, data, run_dir, steps, resume):
+    """A run as VINN's at chunk size 1: config.json, best and last one file."""
+    fake_train(cell, data, run_dir, steps, resume)
+    run = Path(run_dir)
+    chunk = cell.overrides.get("chunk_size", 1)
+    (run / "config.json").write_text(json.dumps({"policy": "vinn", "config": {"chunk_size": chunk}}))
+    (run / "best.safetensors").write_bytes(b"weights")
+    (run / "last.safetensors").write_bytes(b"weights" if chunk == 1 else b"others")
+
+
+def test_a_candidate_that_is_the_same_policy_is_not_rolled_out_again(tmp_path):
+    spec = load_spec(write(tmp_path, SPEC.replace("seeds = [0, 1]", "seeds = [0]")
+                           .replace("[1, 10, 50]", "[10]")))
+    out = tmp_path / "out"
+    run_grid(spec, out, Backend(record=fake_record, train=one_step_train, evaluate=fake_evaluate),
+             log=lambda line: None)
+    rolled = {(c["eval"], c["checkpoint"], c["mode"]) for c in calls(out) if c.get("seed_set") == "validation"}
+    # chunk size 1, best == last: one policy; chunk size 10, other last weights: best and last x 2 modes
+    assert rolled == {("act__seed0", "best", "chunked"), *(("k__chunk_size=10__seed0", c, m)
+                      for c in ("best", "last") for m in ("chunked", "te0.01"))}
+    copy = json.loads((out / "cells" / "act__seed0" / "val" / "last_te0.01.json").read_text())
+    assert copy["same_policy_as"] == "best/chunked" and len(list(out.glob("cells/*/val/*.json"))) == 8
+
+
 def test_aggregate_matches_hand_computed_figures(tmp_path):
     spec = load_spec(write(tmp_path, SPEC))
     out = tmp_path / "out"

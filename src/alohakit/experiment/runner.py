@@ -20,6 +20,7 @@ test results JSON records it (settings.selection.mode).
 from __future__ import annotations
 
 import concurrent.futures
+import filecmp
 import fnmatch
 import hashlib
 import json
@@ -96,9 +97,15 @@ def run_cell(cell: Cell, out: Path, backend: Backend) -> dict[str, Any]:
     for checkpoint in cell.checkpoints:
         for mode in cell.inference:
             path = where / "val" / f"{checkpoint}_{mode}.json"
-            res = _read(path) if path.exists() else backend.evaluate(
-                cell, str(run), checkpoint, mode, cell.split_seed, cell.val_rollouts, str(path), episode_len,
-                "validation", None)
+            if path.exists():
+                res = _read(path)
+            elif same := _same_policy(run, checkpoint, mode, candidates):
+                res = {**_read(where / "val" / f"{same['checkpoint']}_{same['mode']}.json"),
+                       "same_policy_as": f"{same['checkpoint']}/{same['mode']}"}
+                write_json(path, res)  # not rolled out again: it would act the same on the same seeds
+            else:
+                res = backend.evaluate(cell, str(run), checkpoint, mode, cell.split_seed, cell.val_rollouts,
+                                       str(path), episode_len, "validation", None)
             candidates.append({"checkpoint": checkpoint, "mode": mode, "success_rate": res["success_rate"],
                                "mean_return": res["mean_return"]})
     # highest validation success, then return; ties keep the spec's order
@@ -122,6 +129,26 @@ def run_cell(cell: Cell, out: Path, backend: Backend) -> dict[str, Any]:
     write_json(result_path, result)
     (where / "error.json").unlink(missing_ok=True)
     return result
+
+
+def _same_policy(run: Path, checkpoint: str, mode: str, done: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """A candidate in `done` that is the same policy as (checkpoint, mode): the same weights
+    (VINN's best and last are one file; a best that is the last) and the same mode or, at a
+    chunk size of 1, any mode (chunked, te<m> and every1 then all act on a fresh prediction
+    of the one step)."""
+    from alohakit.checkpoint import CONFIG_FILE, checkpoint_path
+
+    config = run / CONFIG_FILE
+    chunk_size = json.loads(config.read_text()).get("config", {}).get("chunk_size") if config.exists() else None
+    weights = checkpoint_path(run, checkpoint)
+    for other in done:
+        if other["mode"] != mode and chunk_size != 1:
+            continue
+        theirs = checkpoint_path(run, other["checkpoint"])
+        if weights.exists() and theirs.exists() and (os.path.samefile(weights, theirs)
+                                                     or filecmp.cmp(weights, theirs, shallow=False)):
+            return other
+    return None
 
 
 def _has_state(run: Path) -> bool:
