@@ -16,11 +16,19 @@ from alohakit.train_config import DEFAULT_MEMORY_FRACTION, SELECTIONS, TrainConf
 POLICIES = ("act", *BASELINES)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default="act", choices=POLICIES,
                         help="act (default), or a baseline of the paper: convmlp (BC-ConvMLP), vinn, bet, rt1; "
                         "--set FIELD=VALUE then sets the baseline's config fields, and byol.FIELD=VALUE the "
                         "BYOL stage's (vinn, bet)")
+    parser.add_argument("--byol-dir", metavar="DIR", help="vinn, bet: the BYOL stage's folder (default "
+                        "OUT/byol). Runs whose stage is the same training (one data, split, seed and BYOL "
+                        "config: VINN and BeT, VINN's chunk sizes) can share one: the first trains it, the "
+                        "others reuse it, a folder of other settings is refused. Give it again with --resume")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    _add_policy_arguments(parser)
     parser.add_argument("--data", help="folder of ACT-format episode_*.hdf5 files (with --resume: "
                         "default the run's own)")
     parser.add_argument("--from-hub", metavar="REPO_ID", help="instead of --data: a LeRobot dataset on the Hugging "
@@ -40,18 +48,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=float, help="learning rate of the transformer (default: the preset's)")
     parser.add_argument("--backbone-weights", help="local torchvision resnet18 state dict to start the "
                         "backbone from (ImageNet weights cannot be downloaded here; vinn, bet: BYOL's)")
-    parser.add_argument("--byol-dir", metavar="DIR", help="vinn, bet: the BYOL stage's folder (default "
-                        "OUT/byol). Runs whose stage is the same training (one data, split, seed and BYOL "
-                        "config: VINN and BeT, VINN's chunk sizes) can share one: the first trains it, the "
-                        "others reuse it, a folder of other settings is refused. Give it again with --resume")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="override an ACTConfig field, e.g. --set chunk_size=50 --set cameras=top,angle "
                         "--set image_size=240,320 (repeatable)")
     parser.add_argument("--device", default="auto", choices=DEVICES,
                         help="where to train (auto: cuda, then mps, then cpu)")
     parser.add_argument("--precision", choices=TRAIN_PRECISIONS,
-                        help="auto (default): bf16 autocast where the hardware has it (CPU AMX or AVX512-BF16, CUDA bf16), "
-                        "else fp32; weights stay fp32; the run stores the resolved one (--resume: the run's)")
+                        help="auto (default): bf16 autocast where the hardware has it (CPU AMX or AVX512-BF16, "
+                        "CUDA bf16), else fp32; weights stay fp32; the run stores the resolved one (--resume: "
+                        "the run's)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out exactly where its last checkpoint left off")
     parser.add_argument("--val-every", type=int, default=500,
