@@ -8,14 +8,15 @@ atomically after each one; it is what a rerun resumes from.
 
 Crash safety: a worker writes its episode to ``seed_<s>.hdf5.tmp`` (itself written
 atomically), the main process renames it to ``episode_<i>.hdf5`` and only then records it
-in the manifest. An interruption therefore loses at most the attempts in flight; their
-``*.tmp`` files are removed on exit and on the next start. Should the process die between
-the rename and the manifest update, the next run redoes that seed, which rewrites the same
-file.
+in the manifest, with Ctrl-C and SIGTERM held back between the two. An interruption
+therefore loses at most the attempts in flight; their ``*.tmp`` files are removed on exit
+and on the next start. Should the process die between the rename and the manifest update
+(SIGKILL), the next run redoes that seed, which rewrites the same file.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import logging
@@ -23,6 +24,7 @@ import multiprocessing
 import os
 import platform
 import signal
+import threading
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -245,15 +247,31 @@ def _keep_results(out: Path, manifest: dict[str, Any], results: Iterator[_Attemp
         bar.set_postfix(successes=f"{manifest['successes']}/{manifest['attempts']}")
         for result in results:
             name = None
-            if result.tmp_path is not None:
-                name = f"episode_{manifest['kept']}.hdf5"
-                os.replace(result.tmp_path, out / name)
-            _add_attempt(manifest, result, name)
-            _write_manifest(out, manifest)
+            with _signals_held():  # a Ctrl-C here waits until the episode is in the manifest
+                if result.tmp_path is not None:
+                    name = f"episode_{manifest['kept']}.hdf5"
+                    os.replace(result.tmp_path, out / name)
+                _add_attempt(manifest, result, name)
+                _write_manifest(out, manifest)
             bar.set_postfix(successes=f"{manifest['successes']}/{manifest['attempts']}")
             bar.update(manifest["kept"] - bar.n)
             if manifest["kept"] >= config.episodes:
                 return
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM blocked (left pending) inside, delivered on leaving; only the
+    main thread handles signals, so elsewhere this holds nothing."""
+    held = {signal.SIGINT, signal.SIGTERM}
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _too_few_message(out: Path, config: RecordConfig, manifest: dict[str, Any], budget: int) -> str:
