@@ -290,6 +290,25 @@ def test_a_candidate_that_is_the_same_policy_is_not_rolled_out_again(tmp_path):
     assert copy["same_policy_as"] == "best/chunked" and len(list(out.glob("cells/*/val/*.json"))) == 8
 
 
+def test_a_vinn_cell_trains_its_byol_stage_at_the_usual_validation_cadence(tmp_path, monkeypatch):
+    import alohakit.train_baselines as train_baselines
+    from alohakit.experiment.runner import library_train
+
+    spec = load_spec(write(tmp_path, SPEC.replace('policy = "act"\npreset = "state"', 'policy = "vinn"\npreset = "cpu"')
+                           .replace("steps = 10", "steps = 1").replace('sweep = {chunk_size = [1, 10, 50]}', '')))
+    seen = {}
+
+    def train_baseline(name, cfg, train, run_dir, **kw):
+        seen.update(name=name, train=train, byol_dir=kw["byol_dir"])
+        return train_baselines.TrainResult(run_dir=run_dir, step=1)
+
+    monkeypatch.setattr(train_baselines, "train_baseline", train_baseline)
+    library_train(spec.cells[0], "data", str(tmp_path / "out" / "cells" / spec.cells[0].id / "run"), 1, False)
+    # one gradient step, but its BYOL stage's 1000: validating and saving each was 5x slower
+    assert seen["name"] == "vinn" and seen["train"].steps == 1 and seen["train"].val_every == 500
+    assert seen["byol_dir"].parent == tmp_path / "out" / "byol" and seen["byol_dir"].name.startswith("cube__seed0__")
+
+
 def test_aggregate_matches_hand_computed_figures(tmp_path):
     spec = load_spec(write(tmp_path, SPEC))
     out = tmp_path / "out"

@@ -40,6 +40,11 @@ from alohakit.experiment.spec import TEST_SEED, Cell, DataSource, Spec, parse_mo
 #: OUT/<STOP_FILE> while a stopped grid waits for its workers: cells queued to them do not start.
 STOP_FILE = ".stopping"
 
+#: steps between validations and saves unless a cell sets val_every; a run validates at its
+#: last step too. Not tied to the cell's steps: VINN's 1 step would make its BYOL stage, which
+#: trains with the same settings, validate and save at every one of its 1000 steps.
+DEFAULT_VAL_EVERY = 500
+
 #: steps of the short first run that measures a minutes budget's step rate.
 PROBE_STEPS = 20
 
@@ -323,7 +328,7 @@ def library_train(cell: Cell, data: str, run_dir: str, steps: int, resume: bool)
     from alohakit.experiment.spec import _typed
     from alohakit.train_config import TrainConfig
 
-    cfg = TrainConfig(data_dir=data, steps=steps, seed=cell.seed, val_every=cell.val_every or min(500, steps),
+    cfg = TrainConfig(data_dir=data, steps=steps, seed=cell.seed, val_every=cell.val_every or DEFAULT_VAL_EVERY,
                       device=cell.device)
     if cell.policy == "act":
         from alohakit.policies.config import make_config

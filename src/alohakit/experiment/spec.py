@@ -45,7 +45,7 @@ CELL_KEYS = {
     "seeds": "training seeds, e.g. [0, 1, 2]",
     "steps": "training budget in gradient steps",
     "minutes": "training budget in minutes (steps measured by a short first run)",
-    "val_every": "steps between validations (default: min(500, steps))",
+    "val_every": "steps between validations (default 500; the last step is always validated)",
     "checkpoints": "candidates chosen between on validation rollouts: best, last",
     "inference": "candidate inference modes: chunked, te<m> (e.g. te0.01), every<n>, step",
     "val_rollouts": "validation rollouts per candidate (choose checkpoint and mode)",
