@@ -56,8 +56,8 @@ class Backend:
     record(out_dir, recipe) records a recipe's folder (resumable); train(cell, data_dir,
     run_dir, steps, resume) trains and returns its seconds per gradient step or None;
     evaluate(cell, run_dir, checkpoint, mode, seed, episodes, out, episode_len, seed_set,
-    selection) evaluates and returns the results dict (as run_eval); seed_set is "validation" or "test", selection (test only) what was
-    chosen on which seeds."""
+    selection) evaluates and returns the results dict (as run_eval); seed_set is
+    "validation" or "test", selection (test only) what was chosen on which seeds."""
 
     record: Callable[..., Any]
     train: Callable[..., Any]
