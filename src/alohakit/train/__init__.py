@@ -85,8 +85,8 @@ class TrainResult:
         log_names: The names of the history's columns after the step.
         model: The trained model (not DDP-wrapped), as saved in last.safetensors.
         step_seconds: Mean wall time of this call's steps after its first (which pays the
-            warm-up), their validations and saves included; None under two steps. What a
-            minutes budget is converted with (alohakit.experiment.runner).
+            warm-up), the validations and saves between them included; None under two
+            steps. What a minutes budget is converted with (alohakit.experiment.runner).
     """
 
     run_dir: Path
