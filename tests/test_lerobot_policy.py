@@ -77,6 +77,8 @@ def test_round_trip_gives_the_same_actions(tmp_path, write_episodes, decoder):
 def test_refusals_name_the_field(tmp_path, write_episodes):
     with pytest.raises(ValueError, match="pre_norm=True"):
         check_exportable(make_config("cpu", pre_norm=True))
+    with pytest.raises(ValueError, match="backbone_dilation=True"):
+        check_exportable(make_config("cpu", backbone_dilation=True))
     run = _run(tmp_path, write_episodes)
     assert cli_main(["export", "--run", str(run), "--to", "lerobot", str(tmp_path / "lr"), "--checkpoint", "last"]) == 0
     config_path = tmp_path / "lr" / "config.json"

@@ -86,6 +86,8 @@ def check_exportable(act: ACTConfig) -> None:
         raise ValueError("pre_norm=True: the export supports post-norm ACT (pre_norm=False) only")
     if act.backbone_norm != "frozen":
         raise ValueError(f"backbone_norm={act.backbone_norm}: LeRobot's ACT has frozen batch norm only")
+    if act.backbone_dilation:  # its replace_final_stride_with_dilation builds torchvision's resnet18, which refuses it
+        raise ValueError("backbone_dilation=True: LeRobot's ACT cannot dilate a resnet18")
     if not act.cameras and not act.env_state_dim:
         raise ValueError("cameras=(): LeRobot's ACT needs images or env_state")
 

@@ -20,6 +20,15 @@ def test_output_shapes_for_any_number_of_cameras(n_cameras, tiny_config, make_ba
     assert set(inference) == {"action"}
 
 
+def test_backbone_dilation_gives_four_times_the_image_tokens(tiny_config, make_batch):
+    cfg = tiny_config(cameras=("top", "angle"), backbone_dilation=True)
+    model = build_act(cfg)
+    plain = build_act(tiny_config(cameras=("top", "angle")))
+    assert model.image_pos.shape[1] == 4 * plain.image_pos.shape[1] == 2 * 4 * 4  # 64x64: 4x4 tokens a camera
+    model.load_state_dict(plain.state_dict())  # the same weights: only strides and dilations differ
+    assert model(make_batch(cfg, batch_size=3))["action"].shape == (3, cfg.chunk_size, 14)
+
+
 def test_state_preset_reads_env_state_tokens(tiny_config, make_batch):
     cfg = tiny_config("state")
     model = build_act(cfg).eval()

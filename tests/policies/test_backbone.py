@@ -91,11 +91,40 @@ def test_missing_or_foreign_weights_are_refused(tmp_path):
         build_backbone(str(path))
 
 
+@pytest.mark.parametrize("dilation", [False, True])
 @pytest.mark.parametrize("pixels", [32, 64, 100, 120, 160, 480, 640])
-def test_feature_size_matches_the_network(pixels):
+def test_feature_size_matches_the_network(pixels, dilation):
     with torch.no_grad():
-        out = Backbone()(torch.zeros(1, 3, pixels, 32, dtype=torch.uint8))
-    assert out.shape[2] == feature_size(pixels)
+        out = Backbone(dilation=dilation)(torch.zeros(1, 3, pixels, 32, dtype=torch.uint8))
+    assert out.shape[2] == feature_size(pixels, dilation)
+
+
+@pytest.mark.parametrize("fold", [True, False])
+def test_dilated_last_stage_is_the_strided_one_at_every_pixel(images, fold):
+    """A trous: the stride-16 map's even rows and columns are the stride-32 map, with the
+    same weights (the odd ones are what the dilation adds), forward and backward."""
+    torch.manual_seed(2)
+    strided = Backbone(fold_batch_norm=fold)
+    _randomize_batch_norms(strided, seed=2)
+    dilated = Backbone(fold_batch_norm=fold, dilation=True)
+    dilated.load_state_dict(strided.state_dict())  # the same keys and shapes: torchvision's
+    coarse, fine = strided(images), dilated(images)
+    assert coarse.shape == (2, 512, 2, 3) and fine.shape == (2, 512, 4, 6)
+    assert _close(fine[:, :, ::2, ::2], coarse)
+    assert not _close(fine[:, :, 1::2, 1::2], coarse)
+    coarse.square().sum().backward()
+    fine[:, :, ::2, ::2].square().sum().backward()
+    for name in ("conv1", "layer4.0.conv1", "layer4.1.conv2"):
+        assert _close(dilated.body.get_submodule(name).weight.grad, strided.body.get_submodule(name).weight.grad), name
+
+
+def test_dilated_inference_copy_equals_the_training_model(images):
+    torch.manual_seed(3)
+    backbone = Backbone(dilation=True)
+    _randomize_batch_norms(backbone, seed=3)
+    with torch.no_grad():
+        features = OneDNNBackbone(fold_backbone(backbone), torch.float32)(images)
+        assert features.shape == (2, 512, 4, 6) and _close(features, backbone(images))
 
 
 def test_images_are_normalized_with_imagenet_statistics(images):

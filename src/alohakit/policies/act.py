@@ -72,7 +72,7 @@ class ACT(nn.Module):
         self.action_head = nn.Linear(d_model, action_dim)
         if backbone is not None:
             self.input_proj = nn.Conv2d(BACKBONE_CHANNELS, d_model, kernel_size=1)
-            fh, fw = feature_size(image_size[0]), feature_size(image_size[1])
+            fh, fw = (feature_size(n, backbone.dilation) for n in image_size)
             self.feature_hw = (fh, fw)
             # Every camera gets the same 2-D table (as the original, which computes it per camera).
             table = sine_table_2d(fh, fw, d_model).repeat(n_cameras, 1)  # (N*h*w, D)
@@ -184,7 +184,7 @@ def build_act(cfg: ACTConfig) -> ACT:
     for part in (encoder, decoder, vae_encoder):
         if part is not None:
             _reset_transformer_parameters(part)
-    backbone = build_backbone(cfg.backbone_weights, cfg.backbone_norm) if cfg.cameras else None
+    backbone = build_backbone(cfg.backbone_weights, cfg.backbone_norm, cfg.backbone_dilation) if cfg.cameras else None
     return ACT(
         backbone=backbone,
         encoder=encoder,

@@ -31,11 +31,25 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 BACKBONE_CHANNELS = 512  # layer4 output channels of ResNet18
 
 
-def feature_size(pixels: int) -> int:
-    """Feature-map size along one axis: conv1, maxpool and layers 2-4 each halve, rounding up."""
-    for _ in range(5):
+def feature_size(pixels: int, dilation: bool = False) -> int:
+    """Feature-map size along one axis: conv1, maxpool and layers 2-4 each halve, rounding up
+    (layer4 does not with `dilation`, Backbone's stride 16)."""
+    for _ in range(4 if dilation else 5):
         pixels = (pixels + 1) // 2
     return pixels
+
+
+def _dilate_last_stage(layer4: nn.Sequential) -> None:
+    """layer4 at stride 1 with its later 3x3 convolutions dilated by 2: DETR's DC5 (the
+    ``--dilation`` of facebookresearch/detr models/backbone.py, which ACT's code keeps),
+    written out for ResNet18 because torchvision's BasicBlock refuses dilation. The strided
+    convolution keeps dilation 1 and every convolution after it sees the same input pixels as
+    with the stride (the a trous rule), so the weights and their keys are torchvision's."""
+    first = layer4[0]
+    first.conv1.stride = (1, 1)
+    first.downsample[0].stride = (1, 1)
+    for conv in (first.conv2, *(c for block in layer4[1:] for c in (block.conv1, block.conv2))):
+        conv.dilation, conv.padding = (2, 2), (2, 2)
 
 
 def _conv_bn(x: torch.Tensor, conv: nn.Conv2d, bn: FrozenBatchNorm2d) -> torch.Tensor:
@@ -79,14 +93,20 @@ class Backbone(nn.Module):
             torchvision's modules.
         channels_last: Run the convolutions in channels-last memory layout (faster with
             oneDNN on CPU; the same numbers up to rounding).
+        dilation: layer4 dilated instead of strided (ACTConfig.backbone_dilation): features
+            at stride 16, four times the tokens.
     """
 
-    def __init__(self, fold_batch_norm: bool = True, channels_last: bool = True, norm: str = "frozen") -> None:
+    def __init__(self, fold_batch_norm: bool = True, channels_last: bool = True, norm: str = "frozen",
+                 dilation: bool = False) -> None:
         super().__init__()
         body = resnet18(weights=None, norm_layer=_norm_layer(norm))
         del body.avgpool, body.fc  # features only: stop after layer4
+        if dilation:
+            _dilate_last_stage(body.layer4)
         self.body = body
         self.norm = norm
+        self.dilation = dilation
         self.fold_batch_norm = fold_batch_norm and norm == "frozen"
         self.channels_last = channels_last
         mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float64).view(1, 3, 1, 1)
@@ -110,7 +130,8 @@ class Backbone(nn.Module):
             images: (B, 3, H, W) uint8 RGB.
 
         Returns:
-            (B, 512, feature_size(H), feature_size(W)) feature maps (channels-last layout when enabled).
+            (B, 512, feature_size(H, dilation), feature_size(W, dilation)) feature maps
+            (channels-last layout when enabled).
         """
         return self.features(self.normalize(images))
 
@@ -163,10 +184,10 @@ class Backbone(nn.Module):
         log.info("loaded backbone weights from %s", path)
 
 
-def build_backbone(weights_path: str | None, norm: str = "frozen") -> Backbone:
+def build_backbone(weights_path: str | None, norm: str = "frozen", dilation: bool = False) -> Backbone:
     """The ACT backbone; `weights_path` (ACTConfig.backbone_weights) loads a local file;
-    `norm` is ACTConfig.backbone_norm."""
-    backbone = Backbone(norm=norm)
+    `norm` and `dilation` are ACTConfig.backbone_norm and backbone_dilation."""
+    backbone = Backbone(norm=norm, dilation=dilation)
     if weights_path is not None:
         backbone.load_torchvision_weights(weights_path)
     return backbone

@@ -67,6 +67,11 @@ class ACTConfig:
             no batch statistics); "batch" (trainable BatchNorm2d with running statistics,
             which DDP then broadcasts). Which of these learns best from scratch is not
             measured yet.
+        backbone_dilation: layer4 dilated instead of strided, so the image features come at
+            stride 16 instead of 32 (DETR's DC5, its ``--dilation``; LeRobot's
+            ``replace_final_stride_with_dilation``): four times the image tokens, for small
+            images (the cpu preset's 120x160 gives 4x5 tokens, 8x10 with it). The original
+            keeps the stride.
         backbone_weights: Optional path to a local torchvision resnet18 state dict
             (.pth/.pt or .safetensors). None trains the backbone from scratch (the
             original starts from torchvision's ImageNet weights, which cannot be
@@ -96,6 +101,7 @@ class ACTConfig:
     kl_weight: float = 10.0
     decoder_output_layer: str = "last"
     backbone_norm: str = "frozen"
+    backbone_dilation: bool = False
     backbone_weights: str | None = None
     lr: float = 1e-5
     lr_backbone: float = 1e-5
