@@ -100,6 +100,33 @@ def test_resume_keeps_the_finished_byol_stage(tmp_path, data):
     assert cli_main(["train", "--policy", "rt1", "--out", str(run), "--steps", "6", "--resume"]) == 2
 
 
+def test_bet_encodes_its_frames_once_per_run(tmp_path, data, monkeypatch):
+    from alohakit.policies.baselines.byol import ImageEncoder
+    from alohakit.train_baselines import BET_FEATURES_FILE
+
+    run = tmp_path / "run"
+    assert _train("bet", data, run) == 0
+    saved = dict(np.load(run / BET_FEATURES_FILE))
+    assert saved["features0"].shape[0] == saved["lengths0"].sum() and saved["features1"].shape[0] > 0
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("encoded again")
+
+    original = ImageEncoder.encode_dataset
+    monkeypatch.setattr(ImageEncoder, "encode_dataset", refuse)
+    resume = ["train", "--policy", "bet", "--out", str(run), "--resume", "--device", "cpu", "--val-every", "2"]
+    assert cli_main([*resume, "--steps", "5"]) == 0  # the saved features
+    # features of other encoder weights are not taken
+    np.savez(run / BET_FEATURES_FILE, **{**saved, "digest": np.array("other")})
+    calls = []
+    monkeypatch.setattr(ImageEncoder, "encode_dataset", lambda self, ds, **kw: calls.append(ds) or original(self, ds, **kw))
+    assert cli_main([*resume, "--steps", "7"]) == 0
+    assert len(calls) == 2  # train and validation frames, encoded again into the same features
+    again = np.load(run / BET_FEATURES_FILE)
+    assert str(again["digest"]) == str(saved["digest"])
+    np.testing.assert_array_equal(again["features0"], saved["features0"])
+
+
 def test_a_shared_byol_stage_is_trained_once_and_refused_for_other_settings(tmp_path, data):
     shared = tmp_path / "byol"
     assert _train("vinn", data, tmp_path / "vinn", "--byol-dir", str(shared)) == 0

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import hashlib
 import json
 import logging
 import math
@@ -62,6 +63,8 @@ __all__ = ["train_baseline"]
 
 #: In a BYOL stage's folder: what it was trained for (_stage_identity), and the lock its trainer holds.
 STAGE_FILE, STAGE_LOCK_FILE = "stage.json", "stage.lock"
+#: In a BeT run: its frozen encoder's features of the training and validation frames (_frozen_features).
+BET_FEATURES_FILE = "bet_features.npz"
 
 logger = logging.getLogger(__name__)
 
@@ -195,9 +198,7 @@ def _bet(job: _Job) -> TrainResult:
     encoder, _ = _byol_encoder(job)
     model = job.model("bet", cfg, job.restoring(job.run_dir))
     model.encoder.load_state_dict(encoder)
-    frames = job.datasets(chunk_size=1)[:2]
-    features = [None if ds is None else model.encoder.encode_dataset(ds) for ds in frames]  # once: frozen
-    del frames
+    features = _frozen_features(job, model.encoder, job.datasets(chunk_size=1)[:2])
     plain = job.datasets(cameras=(), chunk_size=1)  # no image read: the windows take the features
     if not job.restoring(job.run_dir):
         model.fit_bins(_actions(plain[0]), seed=job.train.seed)
@@ -207,6 +208,33 @@ def _bet(job: _Job) -> TrainResult:
     params = [p for p in model.parameters() if p.requires_grad]  # the encoder is frozen
     return _fit(job, model, _adamw(job, params), windows,
                 lambda out, batch: bet_loss(out, batch, cfg), ("loss", "focal", "offset_mse"))
+
+
+def _frozen_features(job: _Job, encoder: torch.nn.Module, frames: tuple) -> list[np.ndarray | None]:
+    """The frozen encoder's features of every frame of each split (BeT's inputs), computed
+    once per run: RUN/BET_FEATURES_FILE keeps them for the run's next call (the budget
+    probe's continuation, --resume), which takes them if the encoder's weights and the
+    splits' episode lengths are the same. Encoding is minutes of a run at 120x160 here."""
+    digest = hashlib.sha1()
+    for name, tensor in sorted(encoder.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
+    want = {"digest": np.array(digest.hexdigest())}
+    for i, ds in enumerate(frames):
+        if ds is not None:
+            want[f"lengths{i}"] = ds.lengths
+    path = job.run_dir / BET_FEATURES_FILE
+    if path.is_file():
+        with np.load(path) as saved:
+            if set(want) <= set(saved.files) and all(np.array_equal(saved[k], v) for k, v in want.items()):
+                logger.info("BeT: the frozen features of %s", path)
+                return [None if ds is None else saved[f"features{i}"] for i, ds in enumerate(frames)]
+    features = [None if ds is None else encoder.encode_dataset(ds) for ds in frames]
+    partial = path.with_name(path.name + ".partial")
+    with open(partial, "wb") as file:
+        np.savez(file, **want, **{f"features{i}": f for i, f in enumerate(features) if f is not None})
+    os.replace(partial, path)
+    return features
 
 
 def _vinn(job: _Job) -> TrainResult:
