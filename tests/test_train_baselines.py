@@ -100,31 +100,39 @@ def test_resume_keeps_the_finished_byol_stage(tmp_path, data):
     assert cli_main(["train", "--policy", "rt1", "--out", str(run), "--steps", "6", "--resume"]) == 2
 
 
-def test_bet_encodes_its_frames_once_per_run(tmp_path, data, monkeypatch):
+def test_the_stage_encodes_its_frames_once_for_every_run_on_it(tmp_path, data, monkeypatch):
     from alohakit.policies.baselines.byol import ImageEncoder
-    from alohakit.train_baselines import BET_FEATURES_FILE
 
-    run = tmp_path / "run"
-    assert _train("bet", data, run) == 0
-    saved = dict(np.load(run / BET_FEATURES_FILE))
-    assert saved["features0"].shape[0] == saved["lengths0"].sum() and saved["features1"].shape[0] > 0
+    shared = tmp_path / "byol"
+    assert _train("bet", data, tmp_path / "bet", "--byol-dir", str(shared)) == 0
+    saved = {split: dict(np.load(shared / f"features_{split}.npz")) for split in ("train", "val")}
+    key = json.loads(str(saved["train"]["key"]))
+    assert [n for _, n in key["episodes"]] and key["image_size"] == [32, 40] and key["cameras"] == ["top"]
+    assert len(saved["train"]["features"]) == sum(n for _, n in key["episodes"])
 
     def refuse(*args, **kwargs):
         raise AssertionError("encoded again")
 
     original = ImageEncoder.encode_dataset
     monkeypatch.setattr(ImageEncoder, "encode_dataset", refuse)
-    resume = ["train", "--policy", "bet", "--out", str(run), "--resume", "--device", "cpu", "--val-every", "2"]
-    assert cli_main([*resume, "--steps", "5"]) == 0  # the saved features
-    # features of other encoder weights are not taken
-    np.savez(run / BET_FEATURES_FILE, **{**saved, "digest": np.array("other")})
+    resume = ["train", "--policy", "bet", "--out", str(tmp_path / "bet"), "--resume", "--device", "cpu",
+              "--val-every", "2"]
+    assert cli_main([*resume, "--steps", "5"]) == 0  # the stage's features
+    assert not (tmp_path / "bet" / "byol").exists()  # --resume continues on the stage the run began with
+    assert cli_main([*resume, "--steps", "6", "--byol-dir", str(tmp_path / "other")]) == 2  # not another one
+    assert _train("vinn", data, tmp_path / "vinn", "--byol-dir", str(shared)) == 0  # VINN's memory: the same
+    vinn = load_policy(tmp_path / "vinn", "best").model
+    np.testing.assert_array_equal(vinn.mem_features.numpy(), saved["train"]["features"])
+    # features of other encoder weights are not taken: encoded again, into the same numbers
+    np.savez(shared / "features_train.npz", features=saved["train"]["features"],
+             key=np.array(json.dumps({**key, "digest": "other"})))
     calls = []
     monkeypatch.setattr(ImageEncoder, "encode_dataset", lambda self, ds, **kw: calls.append(ds) or original(self, ds, **kw))
     assert cli_main([*resume, "--steps", "7"]) == 0
-    assert len(calls) == 2  # train and validation frames, encoded again into the same features
-    again = np.load(run / BET_FEATURES_FILE)
-    assert str(again["digest"]) == str(saved["digest"])
-    np.testing.assert_array_equal(again["features0"], saved["features0"])
+    assert len(calls) == 1  # the training frames; the validation features were still good
+    again = np.load(shared / "features_train.npz")
+    assert json.loads(str(again["key"])) == key
+    np.testing.assert_array_equal(again["features"], saved["train"]["features"])
 
 
 def test_a_shared_byol_stage_is_trained_once_and_refused_for_other_settings(tmp_path, data):

@@ -33,6 +33,7 @@ import math
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -63,8 +64,10 @@ __all__ = ["train_baseline"]
 
 #: In a BYOL stage's folder: what it was trained for (_stage_identity), and the lock its trainer holds.
 STAGE_FILE, STAGE_LOCK_FILE = "stage.json", "stage.lock"
-#: In a BeT run: its frozen encoder's features of the training and validation frames (_frozen_features).
-BET_FEATURES_FILE = "bet_features.npz"
+#: In a VINN or BeT run: the BYOL stage's folder it trains on (_byol_dir).
+BYOL_DIR_FILE = "byol_dir.json"
+#: In a BYOL stage's folder: its encoder's features of a split's frames (_frozen_features).
+FEATURES_FILE = "features_{split}.npz"
 
 logger = logging.getLogger(__name__)
 
@@ -135,9 +138,29 @@ def train_baseline(name: str, cfg: BaselineConfig, train: TrainConfig, run_dir: 
     prepared = prepare_run(cfg, dataclasses.asdict(train), run_dir, resume, write=True, name=name, stages=stages)
     if device.type == "cpu":
         keep_freed_memory()
-    byol_dir = stage_dir(run_dir, "byol") if byol_dir is None else Path(byol_dir)
+    byol_dir = _byol_dir(run_dir, byol_dir) if byol is not None else stage_dir(run_dir, "byol")
     job = _Job(name, prepared.config, train, run_dir, prepared, device, resume, byol, byol_dir)
     return {"convmlp": _convmlp, "vinn": _vinn, "bet": _bet, "rt1": _rt1}[name](job)
+
+
+def _byol_dir(run_dir: Path, given: str | os.PathLike | None) -> Path:
+    """The run's BYOL stage folder: `given` (shared), else RUN/byol. RUN/BYOL_DIR_FILE keeps
+    which, so that a run continues on the stage it began with: a --resume without
+    --byol-dir would train a new stage in RUN/byol, whose encoder the policy never saw.
+
+    Raises:
+        ValueError: `given` is another folder than the one the run began with."""
+    record = run_dir / BYOL_DIR_FILE
+    shared = None if given is None else str(Path(given).resolve())
+    if record.is_file():
+        began = json.loads(record.read_text())["byol_dir"]  # None: the run's own RUN/byol
+        if given is not None and shared != began:
+            raise ValueError(f"{run_dir} was trained on the BYOL stage in {began or stage_dir(run_dir, 'byol')}, "
+                             f"not {shared}: leave --byol-dir out to continue it")
+        shared = began
+    else:
+        record.write_text(json.dumps({"byol_dir": shared}) + "\n")
+    return stage_dir(run_dir, "byol") if shared is None else Path(shared)
 
 
 def _fit(job: _Job, model: torch.nn.Module, optimizer: torch.optim.Optimizer, datasets, loss: Callable,
@@ -198,7 +221,10 @@ def _bet(job: _Job) -> TrainResult:
     encoder, _ = _byol_encoder(job)
     model = job.model("bet", cfg, job.restoring(job.run_dir))
     model.encoder.load_state_dict(encoder)
-    features = _frozen_features(job, model.encoder, job.datasets(chunk_size=1)[:2])
+    frames = job.datasets(chunk_size=1)[:2]
+    features = [None if ds is None else _frozen_features(job, model.encoder, split, ds)
+                for split, ds in zip(("train", "val"), frames)]
+    del frames
     plain = job.datasets(cameras=(), chunk_size=1)  # no image read: the windows take the features
     if not job.restoring(job.run_dir):
         model.fit_bins(_actions(plain[0]), seed=job.train.seed)
@@ -210,29 +236,30 @@ def _bet(job: _Job) -> TrainResult:
                 lambda out, batch: bet_loss(out, batch, cfg), ("loss", "focal", "offset_mse"))
 
 
-def _frozen_features(job: _Job, encoder: torch.nn.Module, frames: tuple) -> list[np.ndarray | None]:
-    """The frozen encoder's features of every frame of each split (BeT's inputs), computed
-    once per run: RUN/BET_FEATURES_FILE keeps them for the run's next call (the budget
-    probe's continuation, --resume), which takes them if the encoder's weights and the
-    splits' episode lengths are the same. Encoding is minutes of a run at 120x160 here."""
+def _frozen_features(job: _Job, encoder: torch.nn.Module, split: str, frames: Any) -> np.ndarray:
+    """(len(frames), F) features of every frame of the `split` ("train", "val") ChunkDataset
+    `frames` by the BYOL stage's frozen `encoder` (BeT's inputs, VINN's memory), encoded
+    once per stage: the stage's folder keeps them (FEATURES_FILE) for every later run and
+    call on it (the budget probe's continuation, --resume, VINN's chunk sizes, BeT beside
+    VINN), taken if the encoder's weights, the cameras, image size and episodes are the
+    same. Encoding the frames is minutes at 120x160 here."""
     digest = hashlib.sha1()
     for name, tensor in sorted(encoder.state_dict().items()):
         digest.update(name.encode())
         digest.update(tensor.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
-    want = {"digest": np.array(digest.hexdigest())}
-    for i, ds in enumerate(frames):
-        if ds is not None:
-            want[f"lengths{i}"] = ds.lengths
-    path = job.run_dir / BET_FEATURES_FILE
+    episodes = job.prepared.train_episodes if split == "train" else job.prepared.val_episodes
+    key = {"digest": digest.hexdigest(), "cameras": list(frames.cameras), "image_size": list(frames.image_size),
+           "episodes": [[Path(i.where).name, int(i.length)] for i in episodes]}
+    path = job.byol_dir / FEATURES_FILE.format(split=split)
     if path.is_file():
         with np.load(path) as saved:
-            if set(want) <= set(saved.files) and all(np.array_equal(saved[k], v) for k, v in want.items()):
-                logger.info("BeT: the frozen features of %s", path)
-                return [None if ds is None else saved[f"features{i}"] for i, ds in enumerate(frames)]
-    features = [None if ds is None else encoder.encode_dataset(ds) for ds in frames]
+            if json.loads(str(saved["key"])) == key and len(saved["features"]) == len(frames):
+                logger.info("%s frames: the frozen features of %s", split, path)
+                return saved["features"]
+    features = encoder.encode_dataset(frames)
     partial = path.with_name(path.name + ".partial")
     with open(partial, "wb") as file:
-        np.savez(file, **want, **{f"features{i}": f for i, f in enumerate(features) if f is not None})
+        np.savez(file, key=np.array(json.dumps(key)), features=features)
     os.replace(partial, path)
     return features
 
@@ -244,7 +271,10 @@ def _vinn(job: _Job) -> TrainResult:
     model.encoder.load_state_dict(encoder)
     train_ds, val_ds, _ = job.datasets()  # chunks of cfg.chunk_size
     logger.info("VINN: memorizing %d training frames", len(train_ds))
-    model.fit_dataset(train_ds)
+    features = torch.from_numpy(_frozen_features(job, model.encoder, "train", train_ds))
+    plain = job.datasets(cameras=(), chunk_size=cfg.chunk_size)[0]  # the same samples, no image read
+    chunks = plain.__getitems__(range(len(plain)))
+    model.fit(features, chunks["qpos"], chunks["action"], chunks["is_pad"])
     history = {"train": byol_history["train"], "val": []}
     if val_ds is not None:
         chosen = torch.randperm(len(val_ds), generator=torch.Generator().manual_seed(job.train.seed))

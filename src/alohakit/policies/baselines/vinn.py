@@ -67,24 +67,13 @@ class VINN(nn.Module):
         self.mem_action, self.mem_is_pad = action[:, : self.chunk_size].float(), is_pad[:, : self.chunk_size]
         self._index = None
 
-    @torch.no_grad()
-    def fit_dataset(self, dataset: Any, batch_size: int = 64) -> None:
-        """Memorize every frame of a `ChunkDataset` (its chunk_size >= the model's)."""
-        parts: dict[str, list[torch.Tensor]] = {key: [] for key in ("features", "qpos", "action", "is_pad")}
-        for start in range(0, len(dataset), batch_size):
-            batch = dataset.__getitems__(range(start, min(start + batch_size, len(dataset))))
-            parts["features"].append(self.encoder(batch["images"]))
-            for key in ("qpos", "action", "is_pad"):
-                parts[key].append(batch[key])
-        self.fit(*(torch.cat(parts[key]) for key in ("features", "qpos", "action", "is_pad")))
-
     def index(self) -> Any:
         """The exact nearest-neighbour index over the memory's keys (built on first use)."""
         if self._index is None:
             from sklearn.neighbors import NearestNeighbors
 
             if len(self.mem_features) == 0:
-                raise ValueError("VINN has no memory: call fit or fit_dataset with the training frames first")
+                raise ValueError("VINN has no memory: call fit with the training frames first")
             self._index = NearestNeighbors(algorithm="brute").fit(self.keys(self.mem_features, self.mem_qpos))
         return self._index
 
@@ -135,7 +124,7 @@ class VINN(nn.Module):
 
 def build_vinn(cfg: VINNConfig) -> VINN:
     """An empty VINN of `cfg` (the only reader of VINNConfig): load the BYOL encoder into
-    `model.encoder`, then `fit_dataset` and `choose_k`."""
+    `model.encoder`, then `fit` (the training frames' features, qpos and next actions) and `choose_k`."""
     encoder = ImageEncoder(len(cfg.cameras))
     return VINN(encoder, cfg.state_dim, cfg.action_dim, cfg.chunk_size, cfg.state_weight, cfg.k)
 
