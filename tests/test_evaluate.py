@@ -154,6 +154,56 @@ def test_replaying_the_scripted_actions_succeeds_and_standing_still_fails():
     assert 4 * 10 < replay.episode_return <= 4 * 400
 
 
+class EveryThirdStep:
+    """Reads the camera every third step, as a chunked policy reads it when it queries."""
+
+    def __init__(self):
+        self.frames = []
+
+    def reset(self) -> None:
+        self.frames = []
+
+    def select_action(self, obs) -> np.ndarray:
+        if len(self.frames) % 3 == 0:
+            self.frames.append(np.array(obs["images"]["top"]))
+        else:
+            self.frames.append(None)
+        return start_qpos()
+
+
+def test_rollouts_render_only_the_images_a_policy_reads_and_time_the_policy_alone(monkeypatch):
+    from alohakit.sim.render import CameraRenderer
+
+    clock = [0.0]
+    monkeypatch.setattr(ev.time, "perf_counter", lambda: clock[0])  # the rollout's and the images' clock
+    render = CameraRenderer.render
+
+    def slow_render(self, data):
+        clock[0] += 5.0  # a render: the env's time
+        return render(self, data)
+
+    monkeypatch.setattr(CameraRenderer, "render", slow_render)
+    spec = SimSpec(TASK, cameras=("top",), episode_len=7, **SMALL)
+    env, policy = ev.build_env(spec), EveryThirdStep()
+    try:
+        result = ev.rollout(env, policy, SEED, 7)
+    finally:
+        env.close()
+    assert clock[0] == 5.0 * 3  # steps 0, 3 and 6 rendered, the other four did not
+    np.testing.assert_array_equal(result.latencies_s, np.zeros(7))  # not the renders' 5 s
+    from alohakit.sim import make_env
+
+    eager = make_env(spec)
+    try:  # the frames read are the eager env's at those steps
+        obs, _ = eager.reset(seed=SEED)
+        for t in range(7):
+            if policy.frames[t] is not None:
+                np.testing.assert_array_equal(policy.frames[t], obs["images"]["top"])
+            obs = eager.step(start_qpos())[0]
+    finally:
+        eager.close()
+
+
 def test_a_judge_gives_the_verdict_before_progress_sees_the_rollout():
     spec = SimSpec(TASK, cameras=(), episode_len=3, **SMALL)
     seen = []

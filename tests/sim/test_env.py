@@ -198,3 +198,34 @@ def test_registered_ids(env_id):
     assert env.unwrapped.task_name == ENV_IDS[env_id][0]
     assert set(info) == {"is_success", "max_reward", "reward"}
     env.close()
+
+
+def test_lazy_images_are_the_eager_ones_rendered_only_when_read(monkeypatch):
+    spec = SimSpec("transfer_cube", cameras=("top", "angle"), height=24, width=32)
+    eager, lazy = make_env(spec), make_env(spec, lazy_images=True)
+    renders = []
+    render = type(lazy._renderer).render
+    monkeypatch.setattr(type(lazy._renderer), "render", lambda self, data: renders.append(self) or render(self, data))
+    try:
+        want, _ = eager.reset(seed=3)
+        got, _ = lazy.reset(seed=3)
+        assert len(renders) == 1  # the eager env's
+        assert "top" in got["images"] and len(got["images"]) == 2 and list(got["images"]) == ["top", "angle"]
+        assert len(renders) == 1 and got["images"].render_seconds == 0.0  # keys need no render
+        np.testing.assert_array_equal(got["images"]["angle"], want["images"]["angle"])
+        np.testing.assert_array_equal(got["images"]["top"], want["images"]["top"])
+        assert len(renders) == 2 and got["images"].render_seconds > 0  # both cameras, once
+        action = start_qpos()
+        for _ in range(3):  # steps whose images nobody reads render nothing
+            skipped = lazy.step(action)[0]["images"]
+            want = eager.step(action)[0]
+        assert len(renders) == 5
+        got = lazy.step(action)[0]
+        np.testing.assert_array_equal(got["images"]["top"], eager.step(action)[0]["images"]["top"])
+        with pytest.raises(RuntimeError, match="earlier step"):  # not an image of another state
+            skipped["top"]
+        with pytest.raises(KeyError):
+            got["images"]["left_wrist"]
+    finally:
+        eager.close()
+        lazy.close()

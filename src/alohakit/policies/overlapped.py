@@ -26,6 +26,8 @@ the control period): `OverlapStats` has the rate, the p99 period and the counts.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import math
 import os
 import queue
@@ -200,7 +202,8 @@ class OverlappedPolicy:
             self._thread = threading.Thread(target=self._work, name="overlapped-inference", daemon=True)
             self._thread.start()
         # The env may reuse its buffers: the worker gets its own copy of the observation.
-        copy = {key: ({c: np.array(v) for c, v in value.items()} if isinstance(value, dict) else np.array(value))
+        # (The sim's lazy images render here, before the env steps on.)
+        copy = {key: ({c: np.array(v) for c, v in value.items()} if isinstance(value, Mapping) else np.array(value))
                 for key, value in obs.items()}
         self._pending = ChunkRecord(step)
         self.records.append(self._pending)

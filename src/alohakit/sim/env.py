@@ -8,6 +8,8 @@ default 0.002 s (DT = 0.02 in tonyzhaozh/act ``constants.py`` and gym-aloha's
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -23,7 +25,7 @@ from alohakit.robot import (
     START_FINGER_POSITION,
     STATE_DIM,
 )
-from alohakit.sim.render import CameraRenderer
+from alohakit.sim.render import CameraRenderer, LazyImages
 from alohakit.sim.scene import load_model
 from alohakit.sim.spec import SimSpec
 from alohakit.sim.suite import CONTROLS, task_info
@@ -89,11 +91,14 @@ class AlohaSimEnv(gym.Env):
         spec: the task, cameras, image size, render mode and episode length.
         control: "joint" (14-d absolute joint targets, normalized grippers) or "mocap"
             (16-d end-effector poses and grippers).
+        lazy_images: obs["images"] a `LazyImages`, rendered when first read before the next
+            step or reset (evaluation: a chunked policy reads them every k-th step), instead
+            of a dict rendered at every step.
     """
 
     metadata = {"render_modes": [], "render_fps": round(1 / DT)}
 
-    def __init__(self, spec: SimSpec, control: str = "joint") -> None:
+    def __init__(self, spec: SimSpec, control: str = "joint", lazy_images: bool = False) -> None:
         super().__init__()
         if not isinstance(spec, SimSpec):
             raise ValueError(f"make_env takes a SimSpec, e.g. SimSpec('transfer_cube'), got {spec!r}")
@@ -113,6 +118,8 @@ class AlohaSimEnv(gym.Env):
         self._task = task_info(task).task_class(self.model)
         self._robot = _Robot(self.model)
         self._renderer = None
+        self._lazy_images = lazy_images
+        self._state_id = 0  # counts the states observations are taken of (each reset and step)
         if self.cameras:
             self._renderer = CameraRenderer(self.model, self.cameras, height, width, spec.render)
         if control == "mocap":
@@ -228,9 +235,18 @@ class AlohaSimEnv(gym.Env):
         return {
             "qpos": self._robot.qpos(d),
             "qvel": self._robot.qvel(d),
-            "images": self._renderer.render(d) if self._renderer is not None else {},
+            "images": self._images(),
             "env_state": self._task.env_state(d),
         }
+
+    def _images(self) -> Mapping[str, np.ndarray]:
+        self._state_id += 1
+        if self._renderer is None:
+            return {}
+        if not self._lazy_images:
+            return self._renderer.render(self.data)
+        state = self._state_id
+        return LazyImages(self._renderer, self.data, lambda: self._state_id == state and self._renderer is not None)
 
     def _info(self, stage: int) -> dict:
         return {

@@ -12,7 +12,9 @@ import importlib.util
 import logging
 import os
 import sys
+import time
 import weakref
+from collections.abc import Callable, Iterator, Mapping
 
 import mujoco
 import numpy as np
@@ -170,3 +172,49 @@ def _free_gl(context: mujoco.MjrContext, gl) -> None:
     gl.make_current()
     context.free()
     gl.free()
+
+
+class LazyImages(Mapping):
+    """Camera name -> (H, W, 3) uint8 image of one state of the sim, rendered at the first
+    read (every camera at once), so that a policy that reads its cameras only when it
+    queries its model (a chunked policy: every k-th step) pays no render on the other
+    steps. A read after the env has moved on raises instead of rendering another state.
+
+    Args:
+        renderer: the env's CameraRenderer.
+        data: the env's MjData, holding the state these images are of.
+        current: True while `data` still holds that state (the env has not stepped or reset).
+
+    Attributes:
+        render_seconds: wall time of the render, 0 until the first read (a rollout takes
+            it out of the policy's latency: it is the env's cost).
+    """
+
+    def __init__(self, renderer: CameraRenderer, data: mujoco.MjData, current: Callable[[], bool]) -> None:
+        self._renderer, self._data, self._current = renderer, data, current
+        self._images: dict[str, np.ndarray] | None = None
+        self.render_seconds = 0.0
+
+    def _rendered(self) -> dict[str, np.ndarray]:
+        if self._images is None:
+            if not self._current():
+                raise RuntimeError("these camera images are of an earlier step of the sim: read an observation's "
+                                   "images before the env's next step() or reset(), or copy them (dict(images))")
+            start = time.perf_counter()
+            self._images = self._renderer.render(self._data)
+            self.render_seconds = time.perf_counter() - start
+        return self._images
+
+    def __getitem__(self, camera: str) -> np.ndarray:
+        if camera not in self._renderer.cameras:
+            raise KeyError(camera)
+        return self._rendered()[camera]
+
+    def __contains__(self, camera: object) -> bool:  # no render: the cameras are known
+        return camera in self._renderer.cameras
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._renderer.cameras)
+
+    def __len__(self) -> int:
+        return len(self._renderer.cameras)
