@@ -100,3 +100,28 @@ def test_first_steps_repeat_the_first_frame_and_save_load_gives_identical_action
         np.testing.assert_array_equal(a, b)
     policies[0].reset()
     np.testing.assert_array_equal(policies[0].select_action(_obs(0, cfg.cameras)), first)
+
+
+def test_cached_frame_tokens_give_the_full_window_forward():
+    """RT1Policy runs each frame through MaxViT once and keeps its tokens; over a rollout
+    longer than the window (the padded first steps included) the logits are those of the
+    whole window's forward."""
+    cfg = tiny(2)
+    model = build_rt1(cfg).eval()
+    policy = RT1Policy(model, cfg, STATS)
+    frames, qpos = [], []
+    for t in range(6):
+        obs = _obs(t, cfg.cameras)
+        frames.append(policy.io.images(obs)[0])
+        qpos.append(policy.io.qpos(obs)[0])
+        window = [max(0, t - 2 + i) for i in range(3)]  # the first frame repeated while the window fills
+        with torch.no_grad():
+            want = model({"history_images": torch.stack([frames[i] for i in window])[None],
+                          "history_qpos": torch.stack([qpos[i] for i in window])[None]})["logits"]
+        action = policy.select_action(obs)
+        kept = list(policy.tokens._items)  # the policy's window, padded as ObservationHistory pads it
+        tokens = torch.stack([kept[0]] * (3 - len(kept)) + kept)
+        with torch.no_grad():
+            got = policy.model.logits_from_tokens(tokens[None], torch.stack([qpos[i] for i in window])[None])
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(action, policy.io.action(model.undiscretize(want[0, -1].argmax(-1))))

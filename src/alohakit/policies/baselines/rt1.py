@@ -108,31 +108,57 @@ class RT1(nn.Module):
         """batch "history_images" (B, h, N, 3, H, W) uint8, "history_qpos" (B, h, S) ->
         {"logits": (B, h, A, action_bins)}, one action per frame (causal); with
         "history_action" (B, h, A) also its "target_bins" (B, h, A)."""
-        from robotic_transformer_pytorch.robotic_transformer_pytorch import posemb_sincos_1d
-
         images = batch["history_images"]
         b, h, n = images.shape[:3]
         if h != self.history or n != self.n_cameras:
             raise ValueError(f"RT-1 was built for {self.history} frames of {self.n_cameras} cameras, got "
                              f"history_images {tuple(images.shape)}")
-        depth = len(self.transformer.layers)
-        n_vit = len(self.film.films) - 2 * depth
-        cond = self.film(b, [h * n] * n_vit + [1] * (2 * depth))
-        maps = self.vit(images.flatten(0, 2).float() / 255.0, cond_fns=cond[:n_vit], return_embeddings=True)
-        tokens = self.token_learner(maps)  # (B*h*N, D, T)
-        tokens = tokens.reshape(b, h, n, *tokens.shape[1:]).permute(0, 1, 2, 4, 3).flatten(2, 3)  # (B, h, N*T, D)
+        n_vit = self._n_vit()
+        cond = self.film(b, [h * n] * n_vit + [1] * (len(self.film.films) - n_vit))
+        tokens = self._frame_tokens(images.flatten(0, 1), cond[:n_vit]).reshape(b, h, -1, self.vit.embed_dim)
+        out = {"logits": self._logits(tokens, batch["history_qpos"], cond[n_vit:])}
+        if "history_action" in batch:  # training: each frame's target bins, for rt1_loss
+            out["target_bins"] = self.discretize(batch["history_action"])  # (B, h, A)
+        return out
+
+    def frame_tokens(self, images: torch.Tensor) -> torch.Tensor:
+        """Eval: (B, N, 3, H, W) uint8, one frame of each sample -> its (B, N*T, D) tokens. A frame's
+        tokens do not depend on the other frames (MaxViT and TokenLearner run per image, the
+        FiLM instruction is fixed), so a rollout computes each frame's once (RT1Policy)."""
+        n_vit = self._n_vit()
+        cond = self.film(images.shape[0], [images.shape[1]] * n_vit + [1] * (len(self.film.films) - n_vit))
+        return self._frame_tokens(images, cond[:n_vit])
+
+    def logits_from_tokens(self, tokens: torch.Tensor, qpos: torch.Tensor) -> torch.Tensor:
+        """Eval: (B, h, N*T, D) frame tokens and (B, h, S) qpos -> (B, h, A, action_bins)."""
+        n_vit = self._n_vit()
+        cond = self.film(tokens.shape[0], [1] * len(self.film.films))
+        return self._logits(tokens, qpos, cond[n_vit:])
+
+    def _n_vit(self) -> int:  # FiLM layers of the MaxViT; the transformer's come after them
+        return len(self.film.films) - 2 * len(self.transformer.layers)
+
+    def _frame_tokens(self, images: torch.Tensor, cond: tuple[Any, ...]) -> torch.Tensor:
+        """(F, N, 3, H, W) uint8 frames -> (F, N*T, D): MaxViT maps, TokenLearner's T tokens each."""
+        f, n = images.shape[:2]
+        maps = self.vit(images.flatten(0, 1).float() / 255.0, cond_fns=cond, return_embeddings=True)
+        tokens = self.token_learner(maps)  # (F*N, D, T)
+        return tokens.reshape(f, n, *tokens.shape[1:]).permute(0, 1, 3, 2).flatten(1, 2)  # (F, N*T, D)
+
+    def _logits(self, tokens: torch.Tensor, qpos: torch.Tensor, cond: tuple[Any, ...]) -> torch.Tensor:
+        """(B, h, N*T, D) frame tokens, (B, h, S) qpos -> (B, h, A, action_bins), causal over frames."""
+        from robotic_transformer_pytorch.robotic_transformer_pytorch import posemb_sincos_1d
+
+        b, h = tokens.shape[:2]
         if self.qpos_proj is not None:
-            tokens = torch.cat((tokens, self.qpos_proj(batch["history_qpos"])[:, :, None]), dim=2)
+            tokens = torch.cat((tokens, self.qpos_proj(qpos)[:, :, None]), dim=2)
         per_frame = tokens.shape[2]
         tokens = tokens + posemb_sincos_1d(h, tokens.shape[-1], dtype=tokens.dtype, device=tokens.device)[:, None]
         frame = torch.arange(h, device=tokens.device).repeat_interleave(per_frame)
         allowed = frame[:, None] >= frame[None, :]  # a token sees its own frame and earlier ones
-        hidden = self.transformer(tokens.flatten(1, 2), cond_fns=cond[n_vit:], attn_mask=allowed)
+        hidden = self.transformer(tokens.flatten(1, 2), cond_fns=cond, attn_mask=allowed)
         pooled = hidden.reshape(b, h, per_frame, -1).mean(dim=2)  # (B, h, D)
-        out = {"logits": self.to_logits(pooled).reshape(b, h, -1, self.action_bins)}
-        if "history_action" in batch:  # training: each frame's target bins, for rt1_loss
-            out["target_bins"] = self.discretize(batch["history_action"])  # (B, h, A)
-        return out
+        return self.to_logits(pooled).reshape(b, h, -1, self.action_bins)
 
 
 def build_rt1(cfg: RT1Config) -> RT1:
@@ -165,8 +191,9 @@ def rt1_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
 
 
 class RT1Policy:
-    """RT-1 behind the `Policy` interface, keeping the rollout's last h frames; the action is the
-    centre of the most likely bin of the current frame.
+    """RT-1 behind the `Policy` interface, keeping the tokens of the rollout's last h frames
+    (each frame through MaxViT once, not h times); the action is the centre of the most
+    likely bin of the current frame.
 
     Args:
         model: The trained RT-1 (copied, eval mode).
@@ -181,18 +208,18 @@ class RT1Policy:
 
         self.model = copy.deepcopy(model).eval().to(device)
         self.io = ObsPreprocessor(cfg.cameras, cfg.image_size, cfg.state_dim, stats, device)
-        self.frames = ObservationHistory(cfg.history)
+        self.tokens = ObservationHistory(cfg.history)
         self.qpos = ObservationHistory(cfg.history)
 
     def reset(self) -> None:
         """Start a new rollout: forget the frames."""
-        self.frames.reset()
+        self.tokens.reset()
         self.qpos.reset()
 
     def select_action(self, obs: dict[str, Any]) -> np.ndarray:
         """The (14,) float64 action for this step (see `Policy.select_action`)."""
-        frames, _ = self.frames.push(self.io.images(obs)[0])  # (h, N, 3, H, W)
-        qpos, _ = self.qpos.push(self.io.qpos(obs)[0])  # (h, S)
         with torch.inference_mode():
-            logits = self.model({"history_images": frames[None], "history_qpos": qpos[None]})["logits"]
+            tokens, _ = self.tokens.push(self.model.frame_tokens(self.io.images(obs))[0])  # (h, N*T, D)
+            qpos, _ = self.qpos.push(self.io.qpos(obs)[0])  # (h, S)
+            logits = self.model.logits_from_tokens(tokens[None], qpos[None])
             return self.io.action(self.model.undiscretize(logits[0, -1].argmax(dim=-1)))
