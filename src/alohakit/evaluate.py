@@ -87,8 +87,7 @@ def build_env(spec: EnvSpec):
         return make_gym_aloha_env(spec)
     from alohakit.sim import make_env
 
-    # images rendered when the policy reads them: a chunked policy's cache steps render nothing
-    return make_env(spec, control="joint", lazy_images=True)
+    return make_env(spec, control="joint", lazy_images=True)  # a chunked policy's cache steps render nothing
 
 
 class RealTimeEnv:
@@ -150,12 +149,10 @@ def rollout(env, policy, seed: int, episode_len: int, on_frame: FrameSink | None
     max_reward = int(info["max_reward"])
     steps = 0
     while steps < episode_len:
-        images = obs["images"]
-        rendered = getattr(images, "render_seconds", 0.0)
-        start = time.perf_counter()
+        # the sim's lazy images render at the policy's first read: the env's time, not the policy's
+        rendered, start = getattr(obs["images"], "render_seconds", 0.0), time.perf_counter()
         action = policy.select_action(obs)
-        # the sim's lazy images render when the policy first reads them: the env's time, not the policy's
-        latencies[steps] = time.perf_counter() - start - (getattr(images, "render_seconds", 0.0) - rendered)
+        latencies[steps] = time.perf_counter() - start - (getattr(obs["images"], "render_seconds", 0.0) - rendered)
         obs, reward, terminated, truncated, info = env.step(action)
         steps += 1
         total += float(reward)
