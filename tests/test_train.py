@@ -72,6 +72,26 @@ def test_state_policy_learns_and_writes_the_run(tmp_path, write_episodes):
     assert json.loads((run / "config.json").read_text())["train"]["seed"] == 1
 
 
+def test_step_seconds_is_the_median_step_after_the_first(tmp_path, write_episodes, monkeypatch):
+    """What a minutes budget converts with: a step slowed by something else (here the 4th,
+    50 s on a clock the test drives) does not move it, nor does the first step's warm-up."""
+    data = tmp_path / "data"
+    write_episodes(data, [12, 12, 12], cameras=("top",))
+    real = train_module._optimizer_steps
+    clock = [0.0]
+    took = iter([30.0, 2.0, 3.0, 50.0, 2.0, 3.0])  # step 1 (warm-up), then steps 2-6
+
+    def timed(run):
+        for step, logs in real(run):
+            clock[0] += next(took)
+            yield step, logs
+
+    monkeypatch.setattr(train_module, "_optimizer_steps", timed)
+    monkeypatch.setattr(train_module.time, "perf_counter", lambda: clock[0])
+    result = train(_image_policy(), _cfg(data, 6, val_every=0), tmp_path / "run")
+    assert result.step_seconds == 3.0  # median of 2, 3, 50, 2, 3 (the mean would be 12)
+
+
 def test_saved_checkpoint_gives_the_same_actions(tmp_path, write_episodes):
     data = tmp_path / "data"
     paths = write_episodes(data, [12, 12, 12], cameras=("top",))

@@ -164,9 +164,9 @@ def _has_state(run: Path) -> bool:
 
 def _steps(cell: Cell, where: Path, data: Path, run: Path, backend: Backend) -> int:
     """The cell's step budget; a minutes budget is measured once (budget.json) by a short
-    first run of PROBE_STEPS, whose run the full training then resumes. The rate is that of
-    the gradient steps alone (TrainResult.step_seconds): data loading, a BYOL stage that
-    runs first (VINN, BeT) and the first step's warm-up are not part of the budget."""
+    first run of PROBE_STEPS, whose run the full training then resumes. The rate is the
+    median gradient step's (TrainResult.step_seconds): data loading, a BYOL stage that runs
+    first (VINN, BeT) and the first step's warm-up are not part of the budget."""
     if cell.minutes is None:
         return cell.steps
     path = where / "budget.json"

@@ -84,9 +84,10 @@ class TrainResult:
         best_success: Highest validation success rate (-1 without rollouts).
         log_names: The names of the history's columns after the step.
         model: The trained model (not DDP-wrapped), as saved in last.safetensors.
-        step_seconds: Mean wall time of this call's steps after its first (which pays the
-            warm-up), the validations and saves between them included; None under two
-            steps. What a minutes budget is converted with (alohakit.experiment.runner).
+        step_seconds: Median wall time of this call's steps after its first (which pays the
+            warm-up): robust to a validation, a save or a moment of another process's work
+            between steps; None under two steps. What a minutes budget is converted with
+            (alohakit.experiment.runner).
     """
 
     run_dir: Path
@@ -328,11 +329,13 @@ def _train(run: _Run) -> TrainResult:
     cfg, dist = run.cfg, run.dist
     progress = Progress(run)
     step, saved = run.start, -1
-    first = now = None  # (step, time) when this call's first step was done; the time of its last
+    done, intervals = None, []  # when the previous step was done; the wall time of each step after the first
     with StopRequest() as stop:
         for step, logs in _optimizer_steps(run):
             now = time.perf_counter()
-            first = first or (step, now)
+            if done is not None:
+                intervals.append(now - done)
+            done = now
             last = step == cfg.steps
             progress.train(step, logs, flush=step % cfg.log_every == 0 or last
                            or (dist.world_size == 1 and stop.requested))
@@ -350,7 +353,7 @@ def _train(run: _Run) -> TrainResult:
                 progress.close()
                 raise KeyboardInterrupt(f"stopped at step {step}; continue with --resume")
     progress.close()
-    step_seconds = (now - first[1]) / (step - first[0]) if first is not None and step > first[0] else None
+    step_seconds = float(np.median(intervals)) if intervals else None
     if saved != step:
         run.save_last(step)
     if dist.main:
