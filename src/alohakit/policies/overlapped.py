@@ -26,13 +26,12 @@ the control period): `OverlapStats` has the rate, the p99 period and the counts.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
 import math
 import os
 import queue
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
