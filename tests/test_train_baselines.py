@@ -14,6 +14,7 @@ import torch
 
 from alohakit.checkpoint import load_policy, load_run
 from alohakit.cli import main as cli_main
+from alohakit.data.dataset import ChunkDataset
 from alohakit.data.hdf5 import EpisodeFile
 from alohakit.policies.base import Policy
 
@@ -115,12 +116,18 @@ def test_the_stage_encodes_its_frames_once_for_every_run_on_it(tmp_path, data, m
 
     original = ImageEncoder.encode_dataset
     monkeypatch.setattr(ImageEncoder, "encode_dataset", refuse)
+    read = []  # frames whose images were decoded, per call
+    reader = ChunkDataset._read_images
+    monkeypatch.setattr(ChunkDataset, "_read_images", lambda self, idx: read.append(len(idx)) or reader(self, idx))
+    monkeypatch.setattr(ChunkDataset, "_decode_all", refuse)
     resume = ["train", "--policy", "bet", "--out", str(tmp_path / "bet"), "--resume", "--device", "cpu",
               "--val-every", "2"]
     assert cli_main([*resume, "--steps", "5"]) == 0  # the stage's features
+    assert read == []  # and no image decoded for them
     assert not (tmp_path / "bet" / "byol").exists()  # --resume continues on the stage the run began with
     assert cli_main([*resume, "--steps", "6", "--byol-dir", str(tmp_path / "other")]) == 2  # not another one
     assert _train("vinn", data, tmp_path / "vinn", "--byol-dir", str(shared)) == 0  # VINN's memory: the same
+    assert 0 < sum(read) <= 12  # only its validation batch's images, of the one validation episode
     vinn = load_policy(tmp_path / "vinn", "best").model
     np.testing.assert_array_equal(vinn.mem_features.numpy(), saved["train"]["features"])
     # features of other encoder weights are not taken: encoded again, into the same numbers

@@ -221,10 +221,9 @@ def _bet(job: _Job) -> TrainResult:
     encoder, _ = _byol_encoder(job)
     model = job.model("bet", cfg, job.restoring(job.run_dir))
     model.encoder.load_state_dict(encoder)
-    frames = job.datasets(chunk_size=1)[:2]
+    frames = job.datasets(chunk_size=1, in_memory=False)[:2]  # decoded only if not encoded before
     features = [None if ds is None else _frozen_features(job, model.encoder, split, ds)
                 for split, ds in zip(("train", "val"), frames)]
-    del frames
     plain = job.datasets(cameras=(), chunk_size=1)  # no image read: the windows take the features
     if not job.restoring(job.run_dir):
         model.fit_bins(_actions(plain[0]), seed=job.train.seed)
@@ -242,7 +241,8 @@ def _frozen_features(job: _Job, encoder: torch.nn.Module, split: str, frames: An
     once per stage: the stage's folder keeps them (FEATURES_FILE) for every later run and
     call on it (the budget probe's continuation, --resume, VINN's chunk sizes, BeT beside
     VINN), taken if the encoder's weights, the cameras, image size and episodes are the
-    same. Encoding the frames is minutes at 120x160 here."""
+    same. Encoding the frames is minutes at 120x160 here; `frames` should read its images
+    from the files (not in memory), so that taking saved features decodes none."""
     digest = hashlib.sha1()
     for name, tensor in sorted(encoder.state_dict().items()):
         digest.update(name.encode())
@@ -269,7 +269,9 @@ def _vinn(job: _Job) -> TrainResult:
     encoder, byol_history = _byol_encoder(job)
     model = job.model("vinn", cfg, job.resume)
     model.encoder.load_state_dict(encoder)
-    train_ds, val_ds, _ = job.datasets()  # chunks of cfg.chunk_size
+    # chunks of cfg.chunk_size; images read when asked for: the validation batch's, and the
+    # training frames' only if the stage has not encoded them yet
+    train_ds, val_ds, _ = job.datasets(in_memory=False)
     logger.info("VINN: memorizing %d training frames", len(train_ds))
     features = torch.from_numpy(_frozen_features(job, model.encoder, "train", train_ds))
     plain = job.datasets(cameras=(), chunk_size=cfg.chunk_size)[0]  # the same samples, no image read

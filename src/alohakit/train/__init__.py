@@ -125,18 +125,20 @@ def _constant(step: int) -> float:
     return 1.0
 
 
-def _datasets(run: PreparedRun, cfg: TrainConfig, dist: Dist, cameras=None, chunk_size=None):
+def _datasets(run: PreparedRun, cfg: TrainConfig, dist: Dist, cameras=None, chunk_size=None, in_memory=None):
     """Train and validation datasets; images held in memory if all of them fit the budget.
-    `cameras` and `chunk_size` default to the config's (alohakit.train_baselines sets them)."""
+    `cameras` and `chunk_size` default to the config's, `in_memory` to the budget's choice
+    (alohakit.train_baselines sets them: False reads a frame's images only when asked for)."""
     act = run.config
     cameras = act.cameras if cameras is None else cameras
     chunk_size = act.chunk_size if chunk_size is None else chunk_size
     n_frames = sum(i.length for i in run.train_episodes + run.val_episodes)
     needed = image_bytes(n_frames, len(cameras), act.image_size)
     budget = cfg.memory_fraction * available_memory_bytes() / dist.local_world_size
-    in_memory = needed <= budget
-    logger.info("images: %.2f GB decoded, budget %.2f GB per process: %s", needed / 1e9, budget / 1e9,
-                "held in memory" if in_memory else "read from the files by workers")
+    if in_memory is None:
+        in_memory = needed <= budget
+        logger.info("images: %.2f GB decoded, budget %.2f GB per process: %s", needed / 1e9, budget / 1e9,
+                    "held in memory" if in_memory else "read from the files by workers")
     make = lambda infos: ChunkDataset(  # noqa: E731
         [i.reader for i in infos], cameras=cameras, image_size=act.image_size,
         chunk_size=chunk_size, stats=run.stats, use_env_state=getattr(act, "env_state_dim", 0) > 0,
