@@ -48,15 +48,16 @@ class InstructionFiLM(nn.Module):
         self.channel_first = channel_first
         self.cond_drop_prob = cond_drop_prob
 
-    def forward(self, batch_size: int, repeats: list[int]) -> tuple[Any, ...]:
-        """One function per layer; layer i's hiddens have batch batch_size * repeats[i]."""
+    def forward(self, batch_size: int, repeats: list[int], first: int = 0) -> tuple[Any, ...]:
+        """The functions of layers first, first + 1, ...: one per entry of `repeats`, layer
+        first + i's hiddens having batch batch_size * repeats[i]."""
         embed = self.instruction.expand(batch_size, -1)
         if self.training and self.cond_drop_prob > 0:
             drop = torch.rand(batch_size, 1, device=embed.device) < self.cond_drop_prob
             embed = torch.where(drop, self.null, embed)
         cond = self.stem(embed)  # (B, 2 * instruction_dim)
-        return tuple(self._fn(film, cond.repeat_interleave(r, dim=0), first)
-                     for film, r, first in zip(self.films, repeats, self.channel_first))
+        layers = zip(self.films[first:], repeats, self.channel_first[first:])
+        return tuple(self._fn(film, cond.repeat_interleave(r, dim=0), channels) for film, r, channels in layers)
 
     @staticmethod
     def _fn(film: nn.Module, cond: torch.Tensor, channel_first: bool) -> Any:
@@ -126,14 +127,13 @@ class RT1(nn.Module):
         tokens do not depend on the other frames (MaxViT and TokenLearner run per image, the
         FiLM instruction is fixed), so a rollout computes each frame's once (RT1Policy)."""
         n_vit = self._n_vit()
-        cond = self.film(images.shape[0], [images.shape[1]] * n_vit + [1] * (len(self.film.films) - n_vit))
-        return self._frame_tokens(images, cond[:n_vit])
+        return self._frame_tokens(images, self.film(images.shape[0], [images.shape[1]] * n_vit))
 
     def logits_from_tokens(self, tokens: torch.Tensor, qpos: torch.Tensor) -> torch.Tensor:
         """Eval: (B, h, N*T, D) frame tokens and (B, h, S) qpos -> (B, h, A, action_bins)."""
         n_vit = self._n_vit()
-        cond = self.film(tokens.shape[0], [1] * len(self.film.films))
-        return self._logits(tokens, qpos, cond[n_vit:])
+        cond = self.film(tokens.shape[0], [1] * (len(self.film.films) - n_vit), first=n_vit)
+        return self._logits(tokens, qpos, cond)
 
     def _n_vit(self) -> int:  # FiLM layers of the MaxViT; the transformer's come after them
         return len(self.film.films) - 2 * len(self.transformer.layers)
