@@ -206,8 +206,8 @@ def record_data(spec: Spec, out: Path, backend: Backend, log: Callable[[str], No
     failed = {}
     used = {c.data.name: c.data for c in spec.cells if c.data.recipe is not None}
     for name, source in used.items():
-        log(f"data {name}: recording {source.recipe['episodes']} {source.recipe['operator']} episodes of "
-            f"{source.recipe['task']} into {data_dir(out, source)}")
+        log(f"data {name}: {source.recipe['episodes']} {source.recipe['operator']} episodes of "
+            f"{source.recipe['task']} in {data_dir(out, source)} (those not there yet are recorded now)")
         try:
             backend.record(str(data_dir(out, source)), source.recipe)
         except Exception as error:
