@@ -332,6 +332,16 @@ def test_aggregate_matches_hand_computed_figures(tmp_path):
     assert (out / "plots" / "sweep_chunk_size.png").stat().st_size > 1000
 
 
+def test_sweep_plot_axis_is_a_number_line_only_for_numbers():
+    """use_vae's True and False are ints to Python; plotted as 1 and 0 they drew a line through
+    values that do not exist (use_vae = 0.4)."""
+    from alohakit.experiment.aggregate import numeric_sweep
+
+    assert numeric_sweep([1, 10, 100]) and numeric_sweep([0.01, 0.1])
+    assert not numeric_sweep([True, False])
+    assert not numeric_sweep(["frozen", "group"]) and not numeric_sweep([["chunked"], ["te0.01"]])
+
+
 def test_cli_check_and_bad_spec(tmp_path, capsys):
     path = write(tmp_path, SPEC)
     assert main(["experiment", str(path), "--check"]) == 0

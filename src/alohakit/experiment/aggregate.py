@@ -126,6 +126,12 @@ def sweep_series(gs: list[dict[str, Any]]) -> dict[str, dict[str, list[tuple[Any
     return series
 
 
+def numeric_sweep(values: list[Any]) -> bool:
+    """Whether swept values lie on a number line (chunk sizes), not categories: a bool is an
+    int to Python, but use_vae's two values have no value between them."""
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+
+
 def plot_sweeps(gs: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     """One png per swept key: test success against the value, a line per cell, std bars."""
     series = sweep_series(gs)
@@ -140,12 +146,17 @@ def plot_sweeps(gs: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     paths = []
     for key, lines in series.items():
         fig, ax = plt.subplots(figsize=(6, 4))
-        numeric = all(isinstance(v, (int, float)) for pts in lines.values() for v, _, _ in pts)
+        numeric = numeric_sweep([v for pts in lines.values() for v, _, _ in pts])
         for line, pts in lines.items():
             xs = [v if numeric else str(v) for v, _, _ in pts]
-            ax.errorbar(xs, [m for _, m, _ in pts], yerr=[s for _, _, s in pts], marker="o", capsize=3, label=line)
+            # A line between categories (use_vae False/True, a backbone_norm) would draw values
+            # that do not exist: points only.
+            ax.errorbar(xs, [m for _, m, _ in pts], yerr=[s for _, _, s in pts], marker="o", capsize=3,
+                        linestyle="-" if numeric else "none", label=line)
         if numeric and min(v for pts in lines.values() for v, _, _ in pts) > 0:
             ax.set_xscale("log")
+        if not numeric:
+            ax.margins(x=0.25)
         ax.set_xlabel(key)
         ax.set_ylabel("test success (%)")
         ax.set_ylim(-2, 102)
