@@ -122,9 +122,18 @@ def inference_model(model: ACT, device: str, precision: str) -> ACT:
         model.backbone.pixel_scale = model.backbone.pixel_scale.float()
         model.backbone.pixel_shift = model.backbone.pixel_shift.float()
         model.backbone.channels_last = False  # oneDNN tensors carry their own layout
-        if foldable and torch.device(device).type == "cpu" and torch.backends.mkldnn.is_available():
+        if foldable and torch.device(device).type == "cpu" and onednn_supports(dtype):
             model.backbone = OneDNNBackbone(model.backbone, dtype)
     model = model.to(device)
-    if precision == "bf16" and torch.device(device).type == "cpu" and torch.backends.mkldnn.is_available():
+    if precision == "bf16" and torch.device(device).type == "cpu" and onednn_supports(dtype):
         pack_linears(model)
     return model
+
+
+def onednn_supports(dtype: torch.dtype) -> bool:
+    """Whether oneDNN's kernels run `dtype` on this CPU: its bf16 path needs AVX512 (BW, VL,
+    DQ) or AVX-NE-CONVERT, and on an AVX2-only CPU its bf16 weight reorder raises; there the
+    model stays in plain PyTorch modules, which compute bf16 without it."""
+    if not torch.backends.mkldnn.is_available():
+        return False
+    return dtype != torch.bfloat16 or bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
