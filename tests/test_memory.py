@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import json
+import statistics
 import subprocess
 import sys
 
 import pytest
 
 # A step that allocates, touches and frees a 64 MiB and a 16 MiB tensor, repeated as a
-# training loop repeats its steps; the minor page faults of the last three steps are counted
-# (the heap takes a few steps to hold the pattern).
+# training loop repeats its steps; the minor page faults of each of the last ten steps are
+# counted (the heap takes a few steps to hold the pattern, and a small allocation of the
+# interpreter landing in the freed block can make the heap grow once more later).
 SCRIPT = """
 import json, sys
 import torch
@@ -21,10 +23,12 @@ def step():
     return float(big[0] + small[0])
 for _ in range(7):
     step()
-before = minor_page_faults()
-for _ in range(3):
+faults = []
+for _ in range(10):
+    before = minor_page_faults()
     step()
-print(json.dumps({"applied": applied, "faults": minor_page_faults() - before}))
+    faults.append(minor_page_faults() - before)
+print(json.dumps({"applied": applied, "faults": faults}))
 """
 
 
@@ -36,10 +40,13 @@ def _faults(mode: str) -> dict:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt and these fault counts are glibc/Linux")
 def test_freed_big_buffers_are_reused_without_page_faults():
     default, kept = _faults("default"), _faults("keep")
-    if default["faults"] < 3000:
-        pytest.skip(f"glibc's defaults fault only {default['faults']} times in 3 steps here (huge pages?): "
+    typical_default, typical_kept = statistics.median(default["faults"]), statistics.median(kept["faults"])
+    if typical_default < 1000:
+        pytest.skip(f"glibc's defaults fault only {typical_default} times a step here (huge pages?): "
                     f"nothing to save")
     assert kept["applied"]
     # By default the 64 MiB buffer is a fresh mapping each step: 16384 pages of 4 KiB that
-    # fault on first touch. Kept in the heap, the same pages serve every step.
-    assert kept["faults"] < default["faults"] / 20, (default, kept)
+    # fault on first touch. Kept in the heap, the same pages serve every step: the typical
+    # step faults almost nothing, and so do most steps.
+    assert typical_kept < typical_default / 20, (default, kept)
+    assert sum(kept["faults"]) < sum(default["faults"]) / 4, (default, kept)
