@@ -9,13 +9,14 @@ import os
 import signal
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from alohakit.cli import main
 from alohakit.experiment.aggregate import aggregate, groups
-from alohakit.experiment.runner import PROBE_STEPS, Backend, run_grid
+from alohakit.experiment.runner import PROBE_STEPS, Backend, run_grid, training_dir
 from alohakit.experiment.spec import SpecError, load_spec, parse_spec
 from alohakit.metrics import wilson_interval
 
@@ -46,6 +47,11 @@ name = "k"
 data = "cube"
 sweep = {chunk_size = [1, 10, 50]}
 """
+
+
+#: SPEC without the sweep; the k cell still trains another policy than the act cell (a
+#: cell that trained the same as another would share its training).
+UNSWEPT = SPEC.replace('sweep = {chunk_size = [1, 10, 50]}', 'set = {chunk_size = 20}')
 
 
 def write(tmp_path: Path, text: str) -> Path:
@@ -129,7 +135,8 @@ def fake_train(cell, data, run_dir, steps, resume):
 #: (group seed) -> test successes of 4; validation: te wins for seed 1 only.
 FAKE_SUCCESS = {("act", 0): 4, ("act", 1): 2, ("k__chunk_size=10", 0): 1, ("k__chunk_size=10", 1): 3,
                 ("k__chunk_size=50", 0): 0, ("k__chunk_size=50", 1): 4,
-                ("k", 0): 1, ("k", 1): 1}
+                ("k", 0): 1, ("k", 1): 1, **{(f"k__inference={mode}", seed): 2 for mode in ("chunked", "te0.01")
+                                             for seed in (0, 1)}}
 
 
 def fake_evaluate(cell, run_dir, checkpoint, mode, seed, episodes, out, episode_len, seed_set, selection):
@@ -185,7 +192,7 @@ def test_crash_is_reported_others_complete_and_a_rerun_skips_finished_cells(tmp_
 
 
 def test_an_interrupted_cell_resumes_its_training(tmp_path):
-    spec = load_spec(write(tmp_path, SPEC.replace('sweep = {chunk_size = [1, 10, 50]}', '')))
+    spec = load_spec(write(tmp_path, UNSWEPT))
     out = tmp_path / "out"
     out.mkdir()
     (out / "interrupt").write_text("")
@@ -209,12 +216,11 @@ def timed_train(cell, data, run_dir, steps, resume):
 
 
 def test_a_minutes_budget_counts_the_gradient_steps_alone(tmp_path):
-    spec = load_spec(write(tmp_path, SPEC.replace("steps = 10\n", "minutes = 5\n")
-                           .replace('sweep = {chunk_size = [1, 10, 50]}', '').replace("seeds = [0, 1]", "seeds = [0]")))
+    spec = load_spec(write(tmp_path, UNSWEPT.replace("steps = 10\n", "minutes = 5\n").replace("seeds = [0, 1]", "seeds = [0]")))
     out = tmp_path / "out"
     backend = Backend(record=fake_record, train=timed_train, evaluate=fake_evaluate)
     run_grid(spec, out, backend, log=lambda line: None)
-    budget = json.loads((out / "cells" / "act__seed0" / "budget.json").read_text())
+    budget = json.loads((training_dir(out, spec.cells[0]) / "budget.json").read_text())
     assert budget["steps"] == 5 * 60 / 0.25 and budget["step_s"] == 0.25
     trains = [(c["steps"], c["resume"]) for c in calls(out) if c.get("train") == "act__seed0"]
     assert trains == [(PROBE_STEPS, False), (1200, True)]  # the probe's run continues to the budget
@@ -233,6 +239,35 @@ def test_only_the_chosen_cells_run_and_the_finished_ones_stay_in_the_results(tmp
         run_grid(spec, out, FAKE, log=lambda line: None, only=["bet__*"])
 
 
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_cells_that_differ_only_in_inference_share_one_training(tmp_path, jobs):
+    # Figure 8b's layout: ensembling on and off, each its own cell, both seeds
+    spec = load_spec(write(tmp_path, SPEC.replace('sweep = {chunk_size = [1, 10, 50]}',
+                                                  'sweep = {inference = [["chunked"], ["te0.01"]]}')
+                           .replace('[[cell]]\nname = "act"\ndata = "cube"\n\n', '')))
+    out = tmp_path / "out"
+    lines = []
+    results = run_grid(spec, out, FAKE, jobs=jobs, log=lines.append)
+    assert [r["cell"] for r in results] == ["k__inference=chunked__seed0", "k__inference=chunked__seed1",
+                                            "k__inference=te0.01__seed0", "k__inference=te0.01__seed1"]
+    assert "4 to run (2 trainings)" in lines[1]
+    assert sorted(c["train"] for c in calls(out) if "train" in c) == ["k__inference=chunked__seed0",
+                                                                      "k__inference=chunked__seed1"]
+    assert not [r["error"] for r in results if "error" in r]
+    runs = {r["seed"]: set() for r in results}
+    for r in results:
+        runs[r["seed"]].add(r["run"])
+        assert {c["mode"] for c in r["validation"]} == set(r["point"]["inference"])  # each its own candidates
+    assert all(len(paths) == 1 for paths in runs.values()) and runs[0] != runs[1]
+    assert all((out / path / ".." / "trained.json").exists() for paths in runs.values() for path in paths)
+    # a training a cell of another budget does not share
+    other = replace(spec.cells[0], id="other", steps=11)
+    assert training_dir(out, other) != training_dir(out, spec.cells[0])
+    # a cell trained before trainings were shared resumes its own run
+    (out / "cells" / "other" / "run").mkdir(parents=True)
+    assert training_dir(out, other) == out / "cells" / "other"
+
+
 def stoppable_train(cell, data, run_dir, steps, resume):
     """Trains until a stop signal, as alohakit.train does: saves, then KeyboardInterrupt."""
     from alohakit.process_group import StopRequest
@@ -247,9 +282,9 @@ def stoppable_train(cell, data, run_dir, steps, resume):
 
 
 def test_sigterm_stops_the_worker_cells_which_save_first(tmp_path):
-    spec = load_spec(write(tmp_path, SPEC.replace('sweep = {chunk_size = [1, 10, 50]}', '')))
+    spec = load_spec(write(tmp_path, UNSWEPT))
     out = tmp_path / "out"
-    runs = [out / "cells" / f"{name}__seed{seed}" / "run" for name in ("act", "k") for seed in (0, 1)]
+    runs = [training_dir(out, cell) / "run" for cell in spec.cells]  # act seed 0, 1, k seed 0, 1
 
     def terminate_once_training():
         deadline = time.monotonic() + 120
@@ -345,7 +380,10 @@ def test_sweep_plot_axis_is_a_number_line_only_for_numbers():
 def test_cli_check_and_bad_spec(tmp_path, capsys):
     path = write(tmp_path, SPEC)
     assert main(["experiment", str(path), "--check"]) == 0
-    assert "8 cells" in capsys.readouterr().out
+    assert "8 cells\n" in capsys.readouterr().out
+    same = write(tmp_path, SPEC.replace('sweep = {chunk_size = [1, 10, 50]}', ''))  # k trains as act
+    assert main(["experiment", str(same), "--check"]) == 0
+    assert "4 cells on 2 trainings" in capsys.readouterr().out
     bad = write(tmp_path, SPEC + '\n[[cell]]\ndata = "cube"\npolcy = "act"\n')
     assert main(["experiment", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert 'alohakit experiment: error: ' in capsys.readouterr().err

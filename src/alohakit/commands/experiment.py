@@ -10,7 +10,7 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("spec", help="the experiment's TOML file (see experiments/ and the README)")
-    parser.add_argument("--out", help="output folder: data/, cells/, results.md, results.json, plots/; a "
+    parser.add_argument("--out", help="output folder: data/, train/, cells/, results.md, results.json, plots/; a "
                         "rerun resumes it (default: runs/<spec name>)")
     parser.add_argument("--jobs", type=int, default=1, help="cells trained at once, each in its own process "
                         f"with cores/jobs torch threads (default 1; this machine has {os.cpu_count()} cores)")
@@ -28,10 +28,13 @@ def run(args: argparse.Namespace) -> int:
     spec = load_spec(args.spec)  # SpecError (a ValueError) names the table and key
     out = Path(args.out or Path("runs") / spec.name)
     if args.check:
+        from alohakit.experiment.runner import training_dir
+
         for cell in spec.cells:
             budget = f"{cell.steps} steps" if cell.minutes is None else f"{cell.minutes:g} min"
             print(f"[[cell]] {cell.index}: {cell.id} ({cell.policy}, {cell.task}, data {cell.data.name}, {budget})")
-        print(f"{args.spec}: {len(spec.cells)} cells")
+        trainings = len({training_dir(out, cell) for cell in spec.cells})
+        print(f"{args.spec}: {len(spec.cells)} cells" + (f" on {trainings} trainings" if trainings < len(spec.cells) else ""))
         return 0
     import logging
 

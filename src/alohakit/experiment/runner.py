@@ -1,13 +1,16 @@
 """Running an experiment's cells: record shared data once, train, choose, test, resume.
 
-Per cell, in OUT/cells/<id>/: ``run/`` (the training run), ``budget.json`` (steps a
-minutes budget came to), ``trained.json`` (training finished), ``val/<checkpoint>_<mode>.json``
-(one validation evaluation per candidate), ``test.json`` (the chosen candidate on the test
-seeds), ``result.json`` (written atomically last: a cell with it is never rerun) or
-``error.json`` (the cell crashed; a rerun tries it again). Every step checks for its file
-first, so a rerun after Ctrl-C or a crash continues where the cell stopped, its training
-with ``resume=True``. OUT/byol/<data>__seed<n>__<hash>/ is the BYOL stage the VINN and BeT
-cells of one data, seed and BYOL config share (trained once, by whichever comes first).
+Per training, in OUT/train/<policy>__<data>__seed<n>__<hash>/ (`training_dir`): ``run/``
+(the training run), ``budget.json`` (steps a minutes budget came to), ``trained.json``
+(training finished); the cells whose training is the same and that differ only in how it is
+evaluated (Figure 8b's ensembling on and off) share it. Per cell, in OUT/cells/<id>/:
+``val/<checkpoint>_<mode>.json`` (one validation evaluation per candidate), ``test.json``
+(the chosen candidate on the test seeds), ``result.json`` (written atomically last: a cell
+with it is never rerun) or ``error.json`` (the cell crashed; a rerun tries it again). Every
+step checks for its file first, so a rerun after Ctrl-C or a crash continues where the cell
+stopped, its training with ``resume=True``. OUT/byol/<data>__seed<n>__<hash>/ is the BYOL
+stage the VINN and BeT cells of one data, seed and BYOL config share (trained once, by
+whichever comes first).
 
 The protocol: training episodes (the data), validation rollouts (seeds from the cell's
 split_seed, default the protocol's validation set from 200000) choose the checkpoint and
@@ -80,6 +83,20 @@ def cell_dir(out: Path, cell: Cell) -> Path:
     return out / "cells" / cell.id
 
 
+def training_dir(out: Path, cell: Cell) -> Path:
+    """The folder of the cell's training (run/, budget.json, trained.json): one for every cell
+    of the same policy, preset, overrides, BYOL config, data, seed, budget, validation cadence
+    and device, whatever its candidates and rollouts. A cell trained before trainings were
+    shared (its run in OUT/cells/<id>/run) keeps its own."""
+    own = cell_dir(out, cell)
+    if (own / "run").exists():
+        return own
+    what = [cell.policy, cell.preset, cell.overrides, cell.byol, cell.data.name, cell.seed, cell.steps,
+            cell.minutes, cell.val_every, cell.device]
+    digest = hashlib.sha1(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:10]
+    return out / "train" / f"{cell.policy}__{cell.data.name}__seed{cell.seed}__{digest}"
+
+
 def data_dir(out: Path, source: DataSource) -> Path:
     return Path(source.dir) if source.dir is not None else out / "data" / source.name
 
@@ -91,12 +108,13 @@ def run_cell(cell: Cell, out: Path, backend: Backend) -> dict[str, Any]:
     if result_path.exists():
         return _read(result_path)
     data = data_dir(out, cell.data)
-    run = where / "run"
-    steps = _steps(cell, where, data, run, backend)
-    if not (where / "trained.json").exists():
+    trained_in = training_dir(out, cell)
+    run = trained_in / "run"
+    steps = _steps(cell, trained_in, data, run, backend)
+    if not (trained_in / "trained.json").exists():
         started = time.monotonic()
         backend.train(cell, str(data), str(run), steps, _has_state(run))
-        write_json(where / "trained.json", {"steps": steps, "seconds_last_session": time.monotonic() - started})
+        write_json(trained_in / "trained.json", {"steps": steps, "seconds_last_session": time.monotonic() - started})
     episode_len = cell.episode_len  # None: run_eval takes the data's (length and render mode)
     candidates = []
     for checkpoint in cell.checkpoints:
@@ -125,7 +143,7 @@ def run_cell(cell: Cell, out: Path, backend: Backend) -> dict[str, Any]:
     result = {
         "cell": cell.id, "group": cell.group, "name": cell.name, "label": cell.label, "index": cell.index,
         "point": cell.point, "seed": cell.seed, "policy": cell.policy, "task": cell.task, "data": cell.data.name,
-        "operator": (cell.data.recipe or {}).get("operator"), "steps": steps,
+        "operator": (cell.data.recipe or {}).get("operator"), "steps": steps, "run": str(run.relative_to(out)),
         "episode_len": test.get("settings", {}).get("episode_len", episode_len),
         "validation": candidates, "chosen": {"checkpoint": pick["checkpoint"], "mode": pick["mode"]},
         "test": {key: test[key] for key in ("episodes", "successes", "success_rate", "success_ci95", "stages",
@@ -162,14 +180,14 @@ def _has_state(run: Path) -> bool:
     return train_state_path(run).exists()
 
 
-def _steps(cell: Cell, where: Path, data: Path, run: Path, backend: Backend) -> int:
+def _steps(cell: Cell, trained_in: Path, data: Path, run: Path, backend: Backend) -> int:
     """The cell's step budget; a minutes budget is measured once (budget.json) by a short
     first run of PROBE_STEPS, whose run the full training then resumes. The rate is the
     median gradient step's (TrainResult.step_seconds): data loading, a BYOL stage that runs
     first (VINN, BeT) and the first step's warm-up are not part of the budget."""
     if cell.minutes is None:
         return cell.steps
-    path = where / "budget.json"
+    path = trained_in / "budget.json"
     if path.exists():
         return _read(path)["steps"]
     started = time.monotonic()
@@ -199,6 +217,11 @@ def _guarded(cell: Cell, out: Path, backend: Backend, threads: int) -> dict[str,
                   "traceback": traceback.format_exc()}
         write_json(cell_dir(out, cell) / "error.json", report)
         return report
+
+
+def _guarded_in_turn(cells: list[Cell], out: Path, backend: Backend, threads: int) -> list[dict[str, Any]]:
+    """The cells of one training, one after the other in one worker: the first trains it."""
+    return [_guarded(cell, out, backend, threads) for cell in cells]
 
 
 def record_data(spec: Spec, out: Path, backend: Backend, log: Callable[[str], None]) -> dict[str, str]:
@@ -247,7 +270,11 @@ def run_grid(spec: Spec, out: str | os.PathLike, backend: Backend, jobs: int = 1
                                          f"{failed_data[cell.data.name]}"}
         else:
             todo.append(cell)
+    trainings: dict[Path, list[Cell]] = {}
+    for cell in todo:
+        trainings.setdefault(training_dir(out, cell), []).append(cell)
     log(f"{len(spec.cells)} cells: {len(results)} done or without data, {len(todo)} to run"
+        + (f" ({len(trainings)} trainings)" if len(trainings) < len(todo) else "")
         + (f", {len(spec.cells) - len(results) - len(todo)} not chosen" if only else ""))
     threads = max(1, (os.cpu_count() or 1) // jobs) if jobs > 1 else 0
     if jobs == 1:
@@ -257,11 +284,13 @@ def run_grid(spec: Spec, out: str | os.PathLike, backend: Backend, jobs: int = 1
     else:
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context) as pool, _TermAsInterrupt() as term:
-            futures = {pool.submit(_guarded, cell, out, backend, threads): cell for cell in todo}
+            # a training's cells go to one worker in turn, so that two never train it at once
+            futures = [pool.submit(_guarded_in_turn, cells, out, backend, threads) for cells in trainings.values()]
             try:
                 for future in concurrent.futures.as_completed(futures):
-                    results[futures[future].id] = future.result()
-                    _log_cell(results[futures[future].id], log)
+                    for result in future.result():
+                        results[result["cell"]] = result
+                        _log_cell(result, log)
             except BaseException:
                 if term.received:  # Ctrl-C reached the workers itself; a SIGTERM only us
                     (out / STOP_FILE).write_text("")
@@ -346,7 +375,7 @@ def library_train(cell: Cell, data: str, run_dir: str, steps: int, resume: bool)
                                                              "image_size": policy.image_size,
                                                              **_typed(cell.byol)})
         # one BYOL stage for the cells it is the same training in (VINN and BeT, VINN's
-        # chunk sizes): OUT/byol/, beside OUT/cells/<id>/run; train_baseline checks the rest
+        # chunk sizes): OUT/byol/, beside OUT/train/<...>/run; train_baseline checks the rest
         digest = hashlib.sha1(json.dumps([byol.to_dict(), cell.device], sort_keys=True).encode()).hexdigest()[:10]
         byol_dir = Path(run_dir).parents[2] / "byol" / f"{cell.data.name}__seed{cell.seed}__{digest}"
     return train_baseline(cell.policy, policy, cfg, run_dir, resume=resume, byol=byol,
