@@ -274,7 +274,7 @@ def run_grid(spec: Spec, out: str | os.PathLike, backend: Backend, jobs: int = 1
     for cell in todo:
         trainings.setdefault(training_dir(out, cell), []).append(cell)
     log(f"{len(spec.cells)} cells: {len(results)} done or without data, {len(todo)} to run"
-        + (f" ({len(trainings)} trainings)" if len(trainings) < len(todo) else "")
+        + (f" ({len(trainings)} training{'s' * (len(trainings) > 1)})" if len(trainings) < len(todo) else "")
         + (f", {len(spec.cells) - len(results) - len(todo)} not chosen" if only else ""))
     threads = max(1, (os.cpu_count() or 1) // jobs) if jobs > 1 else 0
     if jobs == 1:
