@@ -202,9 +202,7 @@ def slow(seed):
     return synthetic_producer(seed)
 
 if __name__ == "__main__":
-    # 400 episodes (2 minutes): still recording when the Ctrl-C comes, however late the test's
-    # poll sees the second episode on a loaded machine (at 40 a run once finished first)
-    record(sys.argv[1], RecordConfig(SimSpec("transfer_cube", height=8, width=10), episodes=400), workers=2,
+    record(sys.argv[1], RecordConfig(SimSpec("transfer_cube", height=8, width=10), episodes=40), workers=2,
            produce=slow, progress=False)
 """
 
@@ -223,7 +221,7 @@ def test_ctrl_c_loses_only_the_episodes_in_flight(tmp_path):
     manifest = json.loads((out / MANIFEST).read_text())
     files = sorted(p.name for p in out.iterdir())
     kept = [e["file"] for e in manifest["seeds"] if e["file"]]
-    assert 2 <= len(kept) < 400
+    assert 2 <= len(kept) < 40
     assert files == sorted([MANIFEST, *kept])  # no temp files, no unlisted episodes
     assert kept == [f"episode_{i}.hdf5" for i in range(len(kept))]
 
