@@ -190,8 +190,12 @@ def test_record_sim_refuses_bad_options_before_creating_anything(tmp_path, capsy
     assert len(err.strip().splitlines()) == 1 and not out.exists()
 
 
+# The script restores Python's Ctrl-C handler first: a child inherits an ignored SIGINT, and a
+# suite started as a background job of a non-interactive shell runs with SIGINT ignored
+# (POSIX, "Shell Command Language", Asynchronous Lists), where a terminal's Ctrl-C would not be.
 CTRL_C_SCRIPT = """
-import sys, time
+import signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
 sys.path.insert(0, {tests!r})
 from test_record_sim import synthetic_producer
 from alohakit.record_sim import RecordConfig, record
