@@ -93,8 +93,13 @@ def training_dir(out: Path, cell: Cell) -> Path:
         return own
     what = [cell.policy, cell.preset, cell.overrides, cell.byol, cell.data.name, cell.seed, cell.steps,
             cell.minutes, cell.val_every, cell.device]
-    digest = hashlib.sha1(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:10]
-    return out / "train" / f"{cell.policy}__{cell.data.name}__seed{cell.seed}__{digest}"
+    return out / "train" / f"{cell.policy}__{cell.data.name}__seed{cell.seed}__{short_hash(what)}"
+
+
+def short_hash(what) -> str:
+    """Ten hex digits of the SHA-1 of `what` as sorted JSON: a folder name's part that changes
+    with any setting the folder's contents depend on."""
+    return hashlib.sha1(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
 def data_dir(out: Path, source: DataSource) -> Path:
@@ -376,7 +381,7 @@ def library_train(cell: Cell, data: str, run_dir: str, steps: int, resume: bool)
                                                              **_typed(cell.byol)})
         # one BYOL stage for the cells it is the same training in (VINN and BeT, VINN's
         # chunk sizes): OUT/byol/, beside OUT/train/<...>/run; train_baseline checks the rest
-        digest = hashlib.sha1(json.dumps([byol.to_dict(), cell.device], sort_keys=True).encode()).hexdigest()[:10]
+        digest = short_hash([byol.to_dict(), cell.device])
         byol_dir = Path(run_dir).parents[2] / "byol" / f"{cell.data.name}__seed{cell.seed}__{digest}"
     return train_baseline(cell.policy, policy, cfg, run_dir, resume=resume, byol=byol,
                           byol_dir=byol_dir).step_seconds
