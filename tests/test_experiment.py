@@ -446,3 +446,20 @@ def test_table_reads_like_the_papers_table_1():
     assert "| ACT | 97 \\| 82 | 90 \\| 60 | 86 \\| 50 | 93 \\| 76 | 90 \\| 66 | 32 \\| 20 |" in table
     assert table.index("| BeT |") < table.index("| ACT |")
     assert "Cube Transfer: tc_s (scripted) | tc_h (human)" in table
+
+
+def test_a_swept_candidate_list_reads_as_the_spec_writes_it():
+    """Figure 8b sweeps inference over one-mode lists: its rows read inference=te0.01, not
+    inference=['te0.01']."""
+    from alohakit.experiment.aggregate import markdown, sweep_series
+
+    stages = {n: {"mean": 50.0, "std": 0.0} for n in ("Touched", "Lifted", "Transfer")}
+    gs = [{"label": "ACT", "name": "act", "point": {"inference": modes, "chunk_size": 100}, "task": "transfer_cube",
+           "data": "tc_s", "operator": "scripted", "chosen": {}, "success": (50.0, 0.0), "stages": stages,
+           "seeds": [{"seed": 0, "successes": 1, "episodes": 2, "ci95": [0.1, 0.9],
+                      "chosen": {"checkpoint": "best", "mode": modes[0]}}]}
+          for modes in (["te0.01"], ["chunked", "te0.01"])]
+    table = markdown("t", gs, [])
+    assert "| ACT (inference=te0.01, chunk_size=100) |" in table
+    assert "| ACT (inference=chunked,te0.01, chunk_size=100) |" in table and "['" not in table
+    assert list(sweep_series(gs)["chunk_size"]) == ["act (inference=te0.01)", "act (inference=chunked,te0.01)"]

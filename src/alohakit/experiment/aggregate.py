@@ -59,8 +59,14 @@ def _fmt(mean: float, std: float, n: int) -> str:
     return f"{mean:.0f}" if n < 2 else f"{mean:.0f} ± {std:.0f}"
 
 
+def value_text(value: Any) -> str:
+    """A swept value as the spec writes its candidates: ['te0.01'] as te0.01, two as a,b (no |:
+    it would split a markdown table's cell)."""
+    return ",".join(map(str, value)) if isinstance(value, list) else str(value)
+
+
 def _row_label(g: dict[str, Any]) -> str:
-    point = ", ".join(f"{k}={v}" for k, v in g["point"].items())
+    point = ", ".join(f"{k}={value_text(v)}" for k, v in g["point"].items())
     return f"{g['label']} ({point})" if point else g["label"]
 
 
@@ -120,7 +126,7 @@ def sweep_series(gs: list[dict[str, Any]]) -> dict[str, dict[str, list[tuple[Any
     series: dict[str, dict[str, list]] = {}
     for g in gs:
         for key, value in g["point"].items():
-            others = ", ".join(f"{k}={v}" for k, v in g["point"].items() if k != key)
+            others = ", ".join(f"{k}={value_text(v)}" for k, v in g["point"].items() if k != key)
             line = f"{g['name']}" + (f" ({others})" if others else "")
             series.setdefault(key, {}).setdefault(line, []).append((value, *g["success"]))
     return series
@@ -148,7 +154,7 @@ def plot_sweeps(gs: list[dict[str, Any]], out_dir: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(6, 4))
         numeric = numeric_sweep([v for pts in lines.values() for v, _, _ in pts])
         for line, pts in lines.items():
-            xs = [v if numeric else str(v) for v, _, _ in pts]
+            xs = [v if numeric else value_text(v) for v, _, _ in pts]
             # A line between categories (use_vae False/True, a backbone_norm) would draw values
             # that do not exist: points only.
             ax.errorbar(xs, [m for _, m, _ in pts], yerr=[s for _, _, s in pts], marker="o", capsize=3,
