@@ -431,7 +431,7 @@ def test_table_reads_like_the_papers_table_1():
 
     def group(label, task, data, operator, figures):
         names = {"transfer_cube": ("Touched", "Lifted", "Transfer"), "insertion": ("Grasp", "Contact", "Insert")}[task]
-        return {"label": label, "point": {}, "task": task, "data": data, "operator": operator, "chosen": {},
+        return {"label": label, "name": label.lower(), "point": {}, "task": task, "data": data, "operator": operator, "chosen": {},
                 "seeds": [{"seed": 0, "successes": 1, "episodes": 2, "ci95": [0.1, 0.9],
                            "chosen": {"checkpoint": "best", "mode": "chunked"}}],
                 "stages": {n: {"mean": v, "std": 0.0} for n, v in zip(names, figures)}}
@@ -446,6 +446,27 @@ def test_table_reads_like_the_papers_table_1():
     assert "| ACT | 97 \\| 82 | 90 \\| 60 | 86 \\| 50 | 93 \\| 76 | 90 \\| 66 | 32 \\| 20 |" in table
     assert table.index("| BeT |") < table.index("| ACT |")
     assert "Cube Transfer: tc_s (scripted) | tc_h (human)" in table
+
+
+def test_cells_of_one_method_on_one_data_get_rows_of_their_own():
+    """insertion_push_cpu's ACT cells (dilated, state) on one data: one "ACT" row would show
+    only the first; each gets its name. An ACT cell on other data alone keeps a shared row."""
+    from alohakit.experiment.aggregate import markdown
+
+    def group(name, data, insert):
+        return {"label": "ACT", "name": name, "point": {}, "task": "insertion", "data": data,
+                "operator": "scripted", "seeds": [{"seed": 0, "successes": 1, "episodes": 2, "ci95": [0.1, 0.9],
+                                                   "chosen": {"checkpoint": "best", "mode": "chunked"}}],
+                "stages": {"Grasp": {"mean": 90.0, "std": 0.0}, "Contact": {"mean": 80.0, "std": 0.0},
+                           "Insert": {"mean": insert, "std": 0.0}}}
+
+    table = markdown("t", [group("dilated", "push", 2), group("state", "push", 40), group("wrist", "wrist", 0)], [])
+    assert "| ACT (dilated) | 90 \\| – | 80 \\| – | 2 \\| – |" in table
+    assert "| ACT (state) | 90 \\| – | 80 \\| – | 40 \\| – |" in table
+    assert "| ACT (wrist) | – \\| 90 | – \\| 80 | – \\| 0 |" in table
+    assert "| ACT (state) | insertion | push | 0 | 1/2 |" in table
+    shared = markdown("t", [group("a", "push", 2), group("b", "wrist", 0)], [])
+    assert "| ACT | 90 \\| 90 | 80 \\| 80 | 2 \\| 0 |" in shared
 
 
 def test_a_swept_candidate_list_reads_as_the_spec_writes_it():

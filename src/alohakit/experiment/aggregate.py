@@ -65,9 +65,20 @@ def value_text(value: Any) -> str:
     return ",".join(map(str, value)) if isinstance(value, list) else str(value)
 
 
-def _row_label(g: dict[str, Any]) -> str:
-    point = ", ".join(f"{k}={value_text(v)}" for k, v in g["point"].items())
-    return f"{g['label']} ({point})" if point else g["label"]
+def _row_labels(gs: list[dict[str, Any]]) -> list[str]:
+    """Each group's row: its method and sweep point, and its cell's name too where two groups
+    of that method and point would share a task's data column (insertion_push_cpu's ACT cells
+    on one data); groups that differ only in data share a row, as Table 1's scripted | human."""
+    def label(g: dict[str, Any], name: bool) -> str:
+        point = [g["name"]] * name + [f"{k}={value_text(v)}" for k, v in g["point"].items()]
+        return f"{g['label']} ({', '.join(point)})" if point else g["label"]
+
+    plain = [label(g, False) for g in gs]
+    columns: dict[str, list[tuple[str, str]]] = {}
+    for g, row in zip(gs, plain):
+        columns.setdefault(row, []).append((g["task"], g["data"]))
+    clashing = {row for row, cols in columns.items() if len(set(cols)) < len(cols)}
+    return [label(g, row in clashing) for g, row in zip(gs, plain)]
 
 
 def markdown(title: str, gs: list[dict[str, Any]], failed: list[dict[str, Any]]) -> str:
@@ -83,7 +94,8 @@ def markdown(title: str, gs: list[dict[str, Any]], failed: list[dict[str, Any]])
     datas = {t: sorted(dict.fromkeys(g["data"] for g in gs if g["task"] == t),
                        key=lambda d: (OPERATORS.index(operator[(t, d)]) if operator[(t, d)] in OPERATORS
                                       else len(OPERATORS))) for t in tasks}
-    rows = sorted(dict.fromkeys(_row_label(g) for g in gs),
+    labels = _row_labels(gs)
+    rows = sorted(dict.fromkeys(labels),
                   key=lambda r: next((i for i, name in enumerate(_PAPER_ROWS) if r.split(" (")[0] == name),
                                      len(_PAPER_ROWS)))
     header, rule = ["method"], ["---"]
@@ -103,16 +115,17 @@ def markdown(title: str, gs: list[dict[str, Any]], failed: list[dict[str, Any]])
             for stage, _ in SUITE[t].milestones:
                 parts = []
                 for d in datas[t]:
-                    g = next((g for g in gs if _row_label(g) == row and g["task"] == t and g["data"] == d), None)
+                    g = next((g for g, label in zip(gs, labels) if label == row and g["task"] == t
+                              and g["data"] == d), None)
                     parts.append("–" if g is None else _fmt(g["stages"][stage]["mean"], g["stages"][stage]["std"],
                                                             len(g["seeds"])))
                 cells.append(" | ".join(parts).replace("|", "\\|"))
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Each seed: test successes, 95 % Wilson interval, the checkpoint and mode chosen on validation.",
               "", "| method | task | data | seed | success | 95 % CI | chosen |", "| --- | --- | --- | ---: | ---: | --- | --- |"]
-    for g in gs:
+    for g, label in zip(gs, labels):
         for s in g["seeds"]:
-            lines.append(f"| {_row_label(g)} | {g['task']} | {g['data']} | {s['seed']} | {s['successes']}/"
+            lines.append(f"| {label} | {g['task']} | {g['data']} | {s['seed']} | {s['successes']}/"
                          f"{s['episodes']} | {100 * s['ci95'][0]:.0f}–{100 * s['ci95'][1]:.0f} % | "
                          f"{s['chosen']['checkpoint']}/{s['chosen']['mode']} |")
     if failed:
