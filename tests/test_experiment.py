@@ -327,7 +327,7 @@ def test_a_candidate_that_is_the_same_policy_is_not_rolled_out_again(tmp_path):
 
 def test_a_vinn_cell_trains_its_byol_stage_at_the_usual_validation_cadence(tmp_path, monkeypatch):
     import alohakit.train_baselines as train_baselines
-    from alohakit.experiment.runner import library_train
+    from alohakit.experiment.library_backend import library_train
 
     spec = load_spec(write(tmp_path, SPEC.replace('policy = "act"\npreset = "state"', 'policy = "vinn"\npreset = "cpu"')
                            .replace("steps = 10", "steps = 1").replace('sweep = {chunk_size = [1, 10, 50]}', '')))

@@ -39,7 +39,8 @@ def run(args: argparse.Namespace) -> int:
     import logging
 
     from alohakit.experiment.aggregate import aggregate
-    from alohakit.experiment.runner import LIBRARY, run_grid
+    from alohakit.experiment.library_backend import LIBRARY
+    from alohakit.experiment.runner import run_grid
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     results = run_grid(spec, out, LIBRARY, jobs=args.jobs, only=args.cells)
