@@ -110,6 +110,16 @@ def test_open_loop_chunks_run_row_by_row_and_reset_restarts():
     np.testing.assert_allclose(np.stack(got), first, rtol=1e-6)
     fourth = policy.select_action(_obs(7, cfg.cameras))  # t=3: a new query
     np.testing.assert_allclose(fourth, policy.predict_chunk(_obs(7, cfg.cameras))[0], rtol=1e-6)
+    assert len(policy.latencies_s) == 4 and len(policy.query_latencies_s) == 2  # timed per query apart
     policy.reset()
     np.testing.assert_allclose(policy.select_action(_obs(0, cfg.cameras)), first[0], rtol=1e-6)
-    assert len(policy.latencies_s) == 1
+    assert len(policy.latencies_s) == 1 and len(policy.query_latencies_s) == 1
+
+
+def test_an_ensembling_policy_times_a_query_every_step():
+    cfg = tiny(1, chunk_size=3)
+    policy = ConvMLPPolicy(build_convmlp(cfg), cfg, STATS, temporal_ensemble_m=0.01)
+    for t in range(5):
+        policy.select_action(_obs(t, cfg.cameras))
+    assert len(policy.query_latencies_s) == 5
+    assert all(q <= s for q, s in zip(policy.query_latencies_s, policy.latencies_s))

@@ -232,6 +232,9 @@ class ChunkPolicy:
 
     Attributes:
         latencies_s: Wall time of each `select_action` since the last `reset()`.
+        query_latencies_s: Wall time of each model query among them (every step with
+            ensembling, every query_every-th chunked): what `protocol.time_policy` reports per
+            query, as for ACT.
     """
 
     def __init__(self, model: torch.nn.Module, cfg: Any, stats: dict[str, dict[str, list[float]]],
@@ -246,18 +249,26 @@ class ChunkPolicy:
         self.io = ObsPreprocessor(cfg.cameras, cfg.image_size, cfg.state_dim, stats, device)
         self.runner = ChunkRunner(cfg.chunk_size, cfg.action_dim, temporal_ensemble_m, query_every)
         self.latencies_s: list[float] = []
+        self.query_latencies_s: list[float] = []
 
     def reset(self) -> None:
         """Start a new rollout."""
         self.runner.reset()
         self.latencies_s = []
+        self.query_latencies_s = []
 
     def select_action(self, obs: dict[str, Any]) -> np.ndarray:
         """The (14,) float64 action for this step (see `Policy.select_action`)."""
         start = self._clock()
-        action = self.runner.step(lambda: self.predict_chunk(obs))
+        action = self.runner.step(lambda: self._timed_query(obs))
         self.latencies_s.append(self._clock() - start)
         return action
+
+    def _timed_query(self, obs: dict[str, Any]) -> np.ndarray:
+        start = self._clock()
+        chunk = self.predict_chunk(obs)
+        self.query_latencies_s.append(self._clock() - start)
+        return chunk
 
     def predict_chunk(self, obs: dict[str, Any]) -> np.ndarray:
         """One query: obs -> (k, A) float64 env actions."""
