@@ -467,6 +467,10 @@ def test_cells_of_one_method_on_one_data_get_rows_of_their_own():
     assert "| ACT (state) | insertion | push | 0 | 1/2 |" in table
     shared = markdown("t", [group("a", "push", 2), group("b", "wrist", 0)], [])
     assert "| ACT | 90 \\| 90 | 80 \\| 80 | 2 \\| 0 |" in shared
+    # fig8ab: a set-only cell (ensembling at k = 100) beside its method's chunk-size sweep
+    swept = [{**group("act-k", "push", 2), "point": {"chunk_size": k}} for k in (10, 100)]
+    beside = markdown("t", [*swept, group("act-te", "push", 5)], [])
+    assert "| ACT (chunk_size=10) |" in beside and "| ACT (act-te) | 90 | 80 | 5 |" in beside
 
 
 def test_a_swept_candidate_list_reads_as_the_spec_writes_it():

@@ -11,6 +11,7 @@ seed's test success.
 from __future__ import annotations
 
 import math
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +42,8 @@ def groups(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
             seeds.append({"seed": r["seed"], "successes": k, "episodes": n, "ci95": [low, high],
                           "chosen": r["chosen"]})
         out.append({
-            "group": group, "name": first["name"], "label": first["label"], "index": first["index"],
+            "group": group, "name": first["name"], "policy": first["policy"], "label": first["label"],
+            "index": first["index"],
             "point": first["point"], "task": first["task"], "data": first["data"], "operator": first["operator"],
             "seeds": seeds,
             "success": _mean_std([100 * r["test"]["success_rate"] for r in rs]),
@@ -68,7 +70,9 @@ def value_text(value: Any) -> str:
 def _row_labels(gs: list[dict[str, Any]]) -> list[str]:
     """Each group's row: its method and sweep point, and its cell's name too where two groups
     of that method and point would share a task's data column (insertion_push_cpu's ACT cells
-    on one data); groups that differ only in data share a row, as Table 1's scripted | human."""
+    on one data) or where a group without a point, named other than its policy, has swept
+    groups of its method on its data beside it (fig8ab's VINN ensembling cell by the
+    chunk-size rows); groups that differ only in data share a row, as Table 1's scripted | human."""
     def label(g: dict[str, Any], name: bool) -> str:
         point = [g["name"]] * name + [f"{k}={value_text(v)}" for k, v in g["point"].items()]
         return f"{g['label']} ({', '.join(point)})" if point else g["label"]
@@ -78,7 +82,11 @@ def _row_labels(gs: list[dict[str, Any]]) -> list[str]:
     for g, row in zip(gs, plain):
         columns.setdefault(row, []).append((g["task"], g["data"]))
     clashing = {row for row, cols in columns.items() if len(set(cols)) < len(cols)}
-    return [label(g, row in clashing) for g, row in zip(gs, plain)]
+    methods = Counter((g["label"], g["task"], g["data"]) for g in gs)
+    def beside_sweeps(g: dict[str, Any]) -> bool:
+        return not g["point"] and g["name"] != g.get("policy") and methods[g["label"], g["task"], g["data"]] > 1
+
+    return [label(g, row in clashing or beside_sweeps(g)) for g, row in zip(gs, plain)]
 
 
 def markdown(title: str, gs: list[dict[str, Any]], failed: list[dict[str, Any]]) -> str:
