@@ -83,6 +83,7 @@ def _row_labels(gs: list[dict[str, Any]]) -> list[str]:
         columns.setdefault(row, []).append((g["task"], g["data"]))
     clashing = {row for row, cols in columns.items() if len(set(cols)) < len(cols)}
     methods = Counter((g["label"], g["task"], g["data"]) for g in gs)
+
     def beside_sweeps(g: dict[str, Any]) -> bool:
         return not g["point"] and g["name"] != g.get("policy") and methods[g["label"], g["task"], g["data"]] > 1
 
