@@ -3,6 +3,8 @@ and the BYOL stage that trains its encoder."""
 
 from __future__ import annotations
 
+import random
+
 import numpy as np
 import pytest
 import torch
@@ -119,3 +121,32 @@ def test_byol_trains_the_encoder_and_moves_the_target_by_its_momentum():
     vinn = build_vinn(tiny(1))
     vinn.encoder.load_state_dict(model.encoder.state_dict())
     torch.testing.assert_close(vinn.encoder.net.backbone.body.conv1.weight, online.detach())
+
+
+def test_byol_validation_loss_is_the_training_loss_and_leaves_running_statistics():
+    torch.manual_seed(0)
+    cfg = make_baseline_config("byol", "cpu", image_size=(32, 32), projection_hidden_size=64, projection_size=32)
+    model = build_byol(cfg)
+    batch = {"images": torch.randint(0, 256, (6, 1, 3, 32, 32), dtype=torch.uint8)}
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    assert len(norms) == 3  # online projector, its predictor, the target's projector
+    stored = {k: v.clone() for k, v in model.state_dict().items() if "running" in k or "tracked" in k}
+
+    def loss_in(mode: str) -> torch.Tensor:
+        model.train(mode == "train")
+        random.seed(1)  # the same augmentations (byol-pytorch's RandomApply draws from random)
+        torch.manual_seed(1)
+        with torch.no_grad():
+            return model(batch)["loss"]
+
+    in_eval = loss_in("eval")
+    after_eval = {k: v.clone() for k, v in model.state_dict().items() if k in stored}
+    in_train = loss_in("train")
+    torch.testing.assert_close(in_eval, in_train)
+    for k, v in stored.items():  # eval mode moved no running statistic; training mode does
+        assert torch.equal(after_eval[k], v), k
+    assert not all(torch.equal(model.state_dict()[k], v) for k, v in stored.items() if "running_mean" in k)
+    model.eval()
+    assert not any(m.training for m in norms)  # the mode is back after the loss
+    model(batch)
+    assert not any(m.training for m in norms)

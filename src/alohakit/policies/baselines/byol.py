@@ -9,7 +9,8 @@ feeds it every camera image of a training batch, and gives the trainer the usual
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -108,9 +109,16 @@ class BYOLPretrainer(nn.Module):
         )
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """batch["images"] (B, N, 3, H, W) uint8 -> {"loss": scalar}; each image is one sample."""
+        """batch["images"] (B, N, 3, H, W) uint8 -> {"loss": scalar}; each image is one sample.
+
+        In eval mode (the trainer's validation loss) the loss is still BYOL's: its projector
+        and predictor normalize by the batch's statistics, as in training. With their running
+        statistics it is another quantity, far from the training loss on held-out frames of
+        a trained stage; VINN and BeT use only the encoder, whose features do not depend on
+        the mode."""
         images = batch["images"].flatten(0, 1).float() / 255.0  # (B*N, 3, H, W) in [0, 1]
-        return {"loss": self.byol(images)}
+        with contextlib.nullcontext() if self.training else batch_statistics(self.byol):
+            return {"loss": self.byol(images)}
 
     def update_moving_average(self) -> None:
         """Move the target network towards the online one (after each optimizer step)."""
@@ -119,6 +127,25 @@ class BYOLPretrainer(nn.Module):
     def param_groups(self) -> list[dict[str, Any]]:
         """All trainable parameters (the target network has none) for Adam."""
         return [{"params": [p for p in self.parameters() if p.requires_grad]}]
+
+
+@contextlib.contextmanager
+def batch_statistics(module: nn.Module) -> Iterator[None]:
+    """Within: `module`'s batch norm layers normalize by each batch's statistics, as in
+    training, and leave their stored running statistics as they were."""
+    norms = [m for m in module.modules()
+             if isinstance(m, nn.modules.batchnorm._BatchNorm) and m.track_running_stats]
+    saved = [(m.training, m.momentum, m.num_batches_tracked.clone()) for m in norms]
+    for m in norms:
+        m.train()
+        m.momentum = 0.0  # running = (1 - 0) * running + 0 * batch: unchanged
+    try:
+        yield
+    finally:
+        for m, (training, momentum, tracked) in zip(norms, saved):
+            m.train(training)
+            m.momentum = momentum
+            m.num_batches_tracked.copy_(tracked)
 
 
 def build_byol(cfg: BYOLConfig) -> BYOLPretrainer:
