@@ -5,6 +5,7 @@ with policies that must succeed (replaying a scripted episode) or must fail (sta
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -175,7 +176,7 @@ def test_rollouts_render_only_the_images_a_policy_reads_and_time_the_policy_alon
     from alohakit.sim.render import CameraRenderer
 
     clock = [0.0]
-    monkeypatch.setattr(ev.time, "perf_counter", lambda: clock[0])  # the rollout's and the images' clock
+    monkeypatch.setattr(time, "perf_counter", lambda: clock[0])  # the rollout's and the images' clock
     render = CameraRenderer.render
 
     def slow_render(self, data):

@@ -16,7 +16,6 @@ import multiprocessing
 import multiprocessing.util
 import signal
 import sys
-import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np
 from alohakit.data.video import tile
 from alohakit.gym_aloha_env import GymAlohaSpec, make_gym_aloha_env
 from alohakit.metrics import Rollout
+from alohakit.policies.base import PolicyClock
 from alohakit.robot import FPS, MAX_REWARD
 from alohakit.sim.spec import SimSpec
 
@@ -149,10 +149,9 @@ def rollout(env, policy, seed: int, episode_len: int, on_frame: FrameSink | None
     max_reward = int(info["max_reward"])
     steps = 0
     while steps < episode_len:
-        # the sim's lazy images render at the policy's first read: the env's time, not the policy's
-        rendered, start = getattr(obs["images"], "render_seconds", 0.0), time.perf_counter()
+        clock = PolicyClock(obs)  # the sim's lazy images render at the policy's first read: the env's time
         action = policy.select_action(obs)
-        latencies[steps] = time.perf_counter() - start - (getattr(obs["images"], "render_seconds", 0.0) - rendered)
+        latencies[steps] = clock.seconds()
         obs, reward, terminated, truncated, info = env.step(action)
         steps += 1
         total += float(reward)

@@ -13,7 +13,6 @@ Build a new ACTPolicy after further training.
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np
@@ -21,6 +20,7 @@ import torch
 
 from alohakit.data.frames import decode_frame
 from alohakit.policies.act import ACT
+from alohakit.policies.base import PolicyClock
 from alohakit.policies.config import PRECISIONS, ACTConfig
 from alohakit.policies.cpu_inference import inference_model
 from alohakit.policies.temporal_ensemble import TemporalEnsembler
@@ -102,11 +102,11 @@ class ACTPolicy:
 
     def select_action(self, obs: dict[str, Any]) -> np.ndarray:
         """The (14,) float64 action for the current step (see `Policy.select_action`)."""
-        start = time.perf_counter()
+        clock = PolicyClock(obs)
         query = self.ensembler is not None or self._t % self.query_every == 0
         if query:
             chunk = self.predict_chunk(obs)
-            self.query_latencies_s.append(time.perf_counter() - start)
+            self.query_latencies_s.append(clock.seconds())
         if self.ensembler is not None:
             action = self.ensembler.update(chunk)
         else:
@@ -115,7 +115,7 @@ class ACTPolicy:
             action = self._chunk[self._t % self.query_every].copy()
         self.queried.append(query)
         self._t += 1
-        self.latencies_s.append(time.perf_counter() - start)
+        self.latencies_s.append(clock.seconds())
         return action
 
     def predict_chunk(self, obs: dict[str, Any]) -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from alohakit.data.frames import decode_frame
+from alohakit.policies.base import PolicyClock
 from alohakit.policies.temporal_ensemble import TemporalEnsembler
 
 
@@ -241,9 +242,7 @@ class ChunkPolicy:
                  temporal_ensemble_m: float | None = None, query_every: int | None = None,
                  device: str = "cpu") -> None:
         import copy
-        import time
 
-        self._clock = time.perf_counter
         self.cfg = cfg
         self.model = copy.deepcopy(model).eval().to(device)
         self.io = ObsPreprocessor(cfg.cameras, cfg.image_size, cfg.state_dim, stats, device)
@@ -259,15 +258,15 @@ class ChunkPolicy:
 
     def select_action(self, obs: dict[str, Any]) -> np.ndarray:
         """The (14,) float64 action for this step (see `Policy.select_action`)."""
-        start = self._clock()
+        clock = PolicyClock(obs)
         action = self.runner.step(lambda: self._timed_query(obs))
-        self.latencies_s.append(self._clock() - start)
+        self.latencies_s.append(clock.seconds())
         return action
 
     def _timed_query(self, obs: dict[str, Any]) -> np.ndarray:
-        start = self._clock()
+        clock = PolicyClock(obs)
         chunk = self.predict_chunk(obs)
-        self.query_latencies_s.append(self._clock() - start)
+        self.query_latencies_s.append(clock.seconds())
         return chunk
 
     def predict_chunk(self, obs: dict[str, Any]) -> np.ndarray:
