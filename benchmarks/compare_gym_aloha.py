@@ -17,7 +17,6 @@ seed, compared rollout by rollout. The rest renders nothing.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
 import numpy as np
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from alohakit.cli import main
-from alohakit.experiment.aggregate import aggregate, groups
+from alohakit.experiment.aggregate import aggregate
 from alohakit.experiment.runner import PROBE_STEPS, Backend, run_grid, training_dir
 from alohakit.experiment.spec import SpecError, load_spec, parse_spec
 from alohakit.metrics import wilson_interval

@@ -11,7 +11,6 @@ rollout seed of another set.
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any

@@ -3,7 +3,6 @@ motors (the factory preset) are told what to fix; the system checks read a fake 
 
 from dataclasses import replace
 
-import pytest
 
 from alohakit.hardware import doctor
 from alohakit.hardware.emulation.rig import emulated_rig

@@ -84,7 +84,7 @@ def overlapped(model: SteppedModel, env_latency: int, **kw) -> tuple[OverlappedP
     return OverlappedPolicy(model, clock=env.clock, **kw), env
 
 
-def brute_force(policy: OverlappedPolicy, model: FakeChunks, steps: int, m: float | None):
+def brute_force(policy: OverlappedPolicy, model: SteppedModel, steps: int, m: float | None):
     """The chunk sources and actions of every step, from the records alone: chunk s is usable
     at step t when it had arrived, t >= s + d and t < s + k; its row t - s is used."""
     d, k = policy.stats().delay_steps, model.k

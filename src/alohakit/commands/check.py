@@ -7,7 +7,6 @@ Exit 0 if all are sound, 1 if any is damaged, 2 if DIR holds no dataset at all.
 from __future__ import annotations
 
 import argparse
-import sys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

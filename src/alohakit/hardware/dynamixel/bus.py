@@ -23,7 +23,6 @@ a late reply to the failed attempt is never taken for the answer to the retry.
 from __future__ import annotations
 
 import logging
-import select
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -90,7 +89,7 @@ class DynamixelBus:
         self.tolerated: set[int] = set()
         self.alerts: dict[int, HardwareError] = {}
         self._lock = threading.RLock()
-        self._port: _PortHandler | None = None
+        self._port: PortHandler2 | None = None
         self._packet = CheckedPacketHandler()
 
     # --- lifecycle -----------------------------------------------------------------------

@@ -30,7 +30,7 @@ from alohakit.hardware.dynamixel.protocol import (
     encode_status,
 )
 from alohakit.hardware.dynamixel.registers import BAUD_RATES
-from alohakit.hardware.emulation.faults import FAULTS, Faults, mangle
+from alohakit.hardware.emulation.faults import Faults, mangle
 from alohakit.hardware.emulation.motor import EmulatedMotor, check_chain
 from alohakit.hardware.emulation.wire import LatencyTimer, Outbox, Transaction, bus_time_s, open_raw_pty
 

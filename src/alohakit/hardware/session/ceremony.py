@@ -19,7 +19,6 @@ from collections.abc import Callable
 import numpy as np
 
 from alohakit.hardware.loop import DeadlineLoop
-from alohakit.hardware.dynamixel.registers import OperatingMode
 from alohakit.hardware.safety import GuardedArm
 from alohakit.hardware.stored_config import compare, expected_registers, read_stored, write_joint
 from alohakit.robot import ARM_JOINTS, FPS, START_ARM_POSE
