@@ -488,3 +488,18 @@ def test_a_swept_candidate_list_reads_as_the_spec_writes_it():
     assert "| ACT (inference=te0.01, chunk_size=100) |" in table
     assert "| ACT (inference=chunked,te0.01, chunk_size=100) |" in table and "['" not in table
     assert list(sweep_series(gs)["chunk_size"]) == ["act (inference=te0.01)", "act (inference=chunked,te0.01)"]
+
+
+def test_every_shipped_spec_parses_with_the_cell_count_the_readme_gives():
+    """experiments/*.toml are what users run: each must parse, name its cells uniquely, and
+    have the number of cells its row of the README's spec table says."""
+    import re
+
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    counts = {m[1]: int(m[2]) for m in re.finditer(r"^\| `([\w.]+\.toml)` \|.*\| (\d+) \|$", readme, re.M)}
+    specs = sorted((root / "experiments").glob("*.toml"))
+    assert specs and set(counts) == {p.name for p in specs}
+    for path in specs:
+        ids = [c.id for c in load_spec(path).cells]
+        assert len(ids) == len(set(ids)) == counts[path.name], path.name
