@@ -26,7 +26,7 @@ import torch
 from tqdm import tqdm
 
 from alohakit.checkpoint import load_policy, load_run
-from alohakit.data.hdf5 import read_episode
+from alohakit.data.hdf5 import EpisodeFile
 from alohakit.evaluate import build_env
 from alohakit.evaluate_run import training_data
 from alohakit.sim import SimSpec
@@ -97,7 +97,8 @@ def main() -> None:
     cameras = tuple(run.config.cameras)
     height, width = size if cameras else (120, 160)
     env = build_env(SimSpec("insertion", cameras, height, width, episode_len=args.step + 1))
-    episodes = [read_episode(f"{run.data['dir']}/{name}") for name in run.data["train_episodes"]]
+    # lazy files: only the actions and object poses are read, not the images
+    episodes = [EpisodeFile(f"{run.data['dir']}/{name}") for name in run.data["train_episodes"]]
     policy = load_policy(args.run, checkpoint=args.checkpoint, temporal_ensemble_m=args.temporal_ensemble)
 
     print(f"{args.run}: {args.checkpoint}, {'chunked' if args.temporal_ensemble is None else f'te {args.temporal_ensemble}'},"
