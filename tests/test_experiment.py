@@ -360,7 +360,7 @@ def test_aggregate_matches_hand_computed_figures(tmp_path):
     table = (out / "results.md").read_text()
     assert "| ACT | 88 ± 18 | 75 ± 35 | 75 ± 35 |" in table
     assert "| ACT (chunk_size=10) | 75 ± 35 | 50 ± 35 | 50 ± 35 |" in table
-    assert "| ACT | transfer_cube | cube | 1 | 2/4 | 15–85 % | last/te0.01 |" in table
+    assert "| ACT | transfer_cube | cube | 1 | 10 | 2/4 | 15–85 % | last/te0.01 |" in table
     assert "k__chunk_size=1__seed0 ([[cell]] 2): RuntimeError: the fake diverged" in table
     assert json.loads((out / "results.json").read_text())["groups"][0]["success"] == [75, pytest.approx(std)]
     assert [Path(p).name for p in summary["plots"]] == ["sweep_chunk_size.png"]
@@ -432,7 +432,7 @@ def test_table_reads_like_the_papers_table_1():
     def group(label, task, data, operator, figures):
         names = {"transfer_cube": ("Touched", "Lifted", "Transfer"), "insertion": ("Grasp", "Contact", "Insert")}[task]
         return {"label": label, "name": label.lower(), "point": {}, "task": task, "data": data, "operator": operator, "chosen": {},
-                "seeds": [{"seed": 0, "successes": 1, "episodes": 2, "ci95": [0.1, 0.9],
+                "seeds": [{"seed": 0, "steps": 10, "successes": 1, "episodes": 2, "ci95": [0.1, 0.9],
                            "chosen": {"checkpoint": "best", "mode": "chunked"}}],
                 "stages": {n: {"mean": v, "std": 0.0} for n, v in zip(names, figures)}}
 
@@ -455,7 +455,7 @@ def test_cells_of_one_method_on_one_data_get_rows_of_their_own():
 
     def group(name, data, insert):
         return {"label": "ACT", "name": name, "point": {}, "task": "insertion", "data": data,
-                "operator": "scripted", "seeds": [{"seed": 0, "successes": 1, "episodes": 2, "ci95": [0.1, 0.9],
+                "operator": "scripted", "seeds": [{"seed": 0, "steps": 10, "successes": 1, "episodes": 2, "ci95": [0.1, 0.9],
                                                    "chosen": {"checkpoint": "best", "mode": "chunked"}}],
                 "stages": {"Grasp": {"mean": 90.0, "std": 0.0}, "Contact": {"mean": 80.0, "std": 0.0},
                            "Insert": {"mean": insert, "std": 0.0}}}
@@ -464,7 +464,7 @@ def test_cells_of_one_method_on_one_data_get_rows_of_their_own():
     assert "| ACT (dilated) | 90 \\| – | 80 \\| – | 2 \\| – |" in table
     assert "| ACT (state) | 90 \\| – | 80 \\| – | 40 \\| – |" in table
     assert "| ACT (wrist) | – \\| 90 | – \\| 80 | – \\| 0 |" in table
-    assert "| ACT (state) | insertion | push | 0 | 1/2 |" in table
+    assert "| ACT (state) | insertion | push | 0 | 10 | 1/2 |" in table
     shared = markdown("t", [group("a", "push", 2), group("b", "wrist", 0)], [])
     assert "| ACT | 90 \\| 90 | 80 \\| 80 | 2 \\| 0 |" in shared
     # fig8ab: a set-only cell (ensembling at k = 100) beside its method's chunk-size sweep
@@ -481,7 +481,7 @@ def test_a_swept_candidate_list_reads_as_the_spec_writes_it():
     stages = {n: {"mean": 50.0, "std": 0.0} for n in ("Touched", "Lifted", "Transfer")}
     gs = [{"label": "ACT", "name": "act", "point": {"inference": modes, "chunk_size": 100}, "task": "transfer_cube",
            "data": "tc_s", "operator": "scripted", "chosen": {}, "success": (50.0, 0.0), "stages": stages,
-           "seeds": [{"seed": 0, "successes": 1, "episodes": 2, "ci95": [0.1, 0.9],
+           "seeds": [{"seed": 0, "steps": 10, "successes": 1, "episodes": 2, "ci95": [0.1, 0.9],
                       "chosen": {"checkpoint": "best", "mode": modes[0]}}]}
           for modes in (["te0.01"], ["chunked", "te0.01"])]
     table = markdown("t", gs, [])

@@ -39,8 +39,8 @@ def groups(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
         for r in rs:
             k, n = r["test"]["successes"], r["test"]["episodes"]
             low, high = wilson_interval(k, n)
-            seeds.append({"seed": r["seed"], "successes": k, "episodes": n, "ci95": [low, high],
-                          "chosen": r["chosen"]})
+            seeds.append({"seed": r["seed"], "steps": r["steps"], "successes": k, "episodes": n,
+                          "ci95": [low, high], "chosen": r["chosen"]})
         out.append({
             "group": group, "name": first["name"], "policy": first["policy"], "label": first["label"],
             "index": first["index"],
@@ -130,11 +130,15 @@ def markdown(title: str, gs: list[dict[str, Any]], failed: list[dict[str, Any]])
                                                             len(g["seeds"])))
                 cells.append(" | ".join(parts).replace("|", "\\|"))
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Each seed: test successes, 95 % Wilson interval, the checkpoint and mode chosen on validation.",
-              "", "| method | task | data | seed | success | 95 % CI | chosen |", "| --- | --- | --- | ---: | ---: | --- | --- |"]
+    # A minutes budget is fixed in steps by the probe at the cell's start (runner.py), so seeds
+    # of one cell can differ in steps with the machine's speed; the table shows what each got.
+    lines += ["", "Each seed: the gradient steps it trained, test successes, 95 % Wilson interval, the checkpoint and "
+              "mode chosen on validation.", "",
+              "| method | task | data | seed | steps | success | 95 % CI | chosen |",
+              "| --- | --- | --- | ---: | ---: | ---: | --- | --- |"]
     for g, label in zip(gs, labels):
         for s in g["seeds"]:
-            lines.append(f"| {label} | {g['task']} | {g['data']} | {s['seed']} | {s['successes']}/"
+            lines.append(f"| {label} | {g['task']} | {g['data']} | {s['seed']} | {s['steps']} | {s['successes']}/"
                          f"{s['episodes']} | {100 * s['ci95'][0]:.0f}–{100 * s['ci95'][1]:.0f} % | "
                          f"{s['chosen']['checkpoint']}/{s['chosen']['mode']} |")
     if failed:
