@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from alohakit.robot import MAX_REWARD
-from alohakit.sim.render import _load_triton_before_mesa
+from alohakit.sim.llvm_order import load_triton_before_mesa
 
 #: Our task names -> gym-aloha's registered ids.
 GYM_ALOHA_IDS = {"transfer_cube": "gym_aloha/AlohaTransferCube-v0", "insertion": "gym_aloha/AlohaInsertion-v0"}
@@ -67,7 +67,7 @@ class GymAlohaEnv:
     """gym-aloha's env with alohakit's observations and info (use :func:`make_gym_aloha_env`)."""
 
     def __init__(self, spec: GymAlohaSpec) -> None:
-        _load_triton_before_mesa()  # dm_control's EGL is Mesa's too: the same crash as our renderer's
+        load_triton_before_mesa()  # dm_control's EGL is Mesa's too: the same crash as our renderer's
         import gym_aloha  # noqa: F401  (registers the ids)
         import gymnasium as gym
 

@@ -81,15 +81,24 @@ def test_backend_choice_follows_mujoco_gl(monkeypatch):
     assert render._backend_candidates() == ("egl", "osmesa")
 
 
-def test_a_process_that_renders_can_then_import_torchvision():
+@pytest.mark.parametrize("backend", ["egl", "osmesa"])
+def test_a_process_that_renders_can_then_import_torchvision_and_exit_cleanly(backend):
     # Mesa's llvmpipe then triton's LLVM in one process segfaulted (torchvision imports
-    # triton through torch._dynamo); the renderer loads triton first. A subprocess, since
-    # this test process has usually imported torch already.
+    # triton through torch._dynamo); with MUJOCO_GL=osmesa, importing mujoco loads Mesa.
+    # At exit, a renderer left open must be freed before mujoco.egl terminates the display,
+    # even when a weakref.finalize (the TemporaryDirectory) came before the first context.
+    # A subprocess, since this test process has usually imported torch already.
+    import os
     import subprocess
     import sys
 
-    script = ("from alohakit.sim import SimSpec, make_env\n"
-              "env = make_env(SimSpec('transfer_cube', height=24, width=32)); env.reset(seed=0); env.close()\n"
+    script = ("import tempfile; keep = tempfile.TemporaryDirectory()\n"
+              "from alohakit.sim import SimSpec, make_env\n"
+              "closed = make_env(SimSpec('transfer_cube', height=24, width=32)); closed.reset(seed=0); closed.close()\n"
+              "left_open = make_env(SimSpec('transfer_cube', height=24, width=32)); left_open.reset(seed=0)\n"
               "import torchvision\n")
-    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    # mujoco sets PYOPENGL_PLATFORM from MUJOCO_GL at import: this process's must not leak.
+    env = {**{k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}, "MUJOCO_GL": backend}
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
     assert result.returncode == 0, result.stderr[-2000:]
+    assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr, result.stderr[-2000:]

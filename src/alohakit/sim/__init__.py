@@ -7,11 +7,20 @@ SimSpec fields as keywords).
 
 from __future__ import annotations
 
-import gymnasium as gym
+import os
 
-from alohakit.sim.env import AlohaSimEnv
-from alohakit.sim.spec import SIM_CAMERAS, FieldError, SimSpec
-from alohakit.sim.suite import SUITE, TASK_NAMES, task_info
+from alohakit.sim.llvm_order import load_triton_before_mesa
+
+# With MUJOCO_GL=osmesa, importing mujoco (alohakit.sim.env does) loads Mesa at once, so
+# triton goes first here rather than at the first GL context (llvm_order says why).
+if os.environ.get("MUJOCO_GL", "").strip().lower() == "osmesa":
+    load_triton_before_mesa()
+
+import gymnasium as gym  # noqa: E402 - after the load order above
+
+from alohakit.sim.env import AlohaSimEnv  # noqa: E402
+from alohakit.sim.spec import SIM_CAMERAS, FieldError, SimSpec  # noqa: E402
+from alohakit.sim.suite import SUITE, TASK_NAMES, task_info  # noqa: E402
 
 __all__ = ["AlohaSimEnv", "make_env", "ENV_IDS", "FieldError", "SIM_CAMERAS", "SimSpec", "SUITE", "TASK_NAMES",
            "task_info"]

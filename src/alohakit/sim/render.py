@@ -7,17 +7,18 @@ exactly those off and nothing else (same lights, same materials, same cameras).
 
 from __future__ import annotations
 
+import atexit
 import importlib
-import importlib.util
 import logging
 import os
-import sys
 import time
 import weakref
 from collections.abc import Callable, Iterator, Mapping
 
 import mujoco
 import numpy as np
+
+from alohakit.sim.llvm_order import load_triton_before_mesa
 
 logger = logging.getLogger(__name__)
 
@@ -37,21 +38,6 @@ def _backend_candidates() -> tuple[str, ...]:
     return _HEADLESS_BACKENDS
 
 
-def _load_triton_before_mesa() -> None:
-    """Mesa's software renderer (llvmpipe, behind EGL and OSMesa here) and triton's
-    ``libtriton`` each bring their own LLVM. Loaded in the order Mesa, then triton, the
-    process dies with a segmentation fault when torch later imports triton (torchvision
-    does, through torch._dynamo), so a script that renders and then trains crashes. Loaded
-    in the other order both work, so triton, where installed (torch's CUDA wheels pull it
-    in), is loaded before the first GL context."""
-    if "triton" in sys.modules or importlib.util.find_spec("triton") is None:
-        return
-    try:
-        importlib.import_module("triton")
-    except Exception as error:  # noqa: BLE001 - a broken triton is torch's problem, not the renderer's
-        logger.debug("triton did not import (%s); rendering goes on", error)
-
-
 def create_gl_context(width: int, height: int):
     """An OpenGL context made current on this thread: the backend MUJOCO_GL names, else
     the first of EGL and OSMesa that works.
@@ -61,7 +47,7 @@ def create_gl_context(width: int, height: int):
     """
     global _working_backend
     if _working_backend is None:
-        _load_triton_before_mesa()
+        load_triton_before_mesa()
     candidates = (_working_backend,) if _working_backend else _backend_candidates()
     failures = []
     for name in candidates:
@@ -136,9 +122,15 @@ class CameraRenderer:
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._rect = mujoco.MjrRect(0, 0, width, height)
         self._pixels = np.empty((height, width, 3), dtype=np.uint8)
-        # Free the GL objects when the renderer is collected or at interpreter exit, before
-        # the EGL display itself is terminated (mujoco.egl's atexit hook runs after ours).
+        # Free the GL objects when the renderer is collected or closed, and at interpreter
+        # exit before the EGL display is terminated: mujoco.egl registers that atexit hook
+        # with the process's first EGL context, and atexit runs the last-registered hook
+        # first, so ours is registered after it. weakref.finalize's own exit hook is not
+        # enough: it dates from the process's first finalize (any TemporaryDirectory), which
+        # may come before the display's hook and so run after it.
         self._finalizer = weakref.finalize(self, _free_gl, self._context, self._gl)
+        _open_renderers.add(self)
+        _register_exit_hook()
 
     @property
     def cameras(self) -> tuple[str, ...]:
@@ -166,6 +158,27 @@ class CameraRenderer:
     def close(self) -> None:
         """Frees the GL resources; the renderer is unusable afterwards."""
         self._finalizer()
+        # The last references: the contexts' own __del__ runs now, while the modules it
+        # calls still exist (mujoco.osmesa's free is not idempotent: at interpreter teardown
+        # it would call into a module already set to None).
+        self._gl = self._context = None
+
+
+#: renderers whose GL objects have not been freed yet, for the exit hook.
+_open_renderers: weakref.WeakSet[CameraRenderer] = weakref.WeakSet()
+_exit_hook_registered = False
+
+
+def _register_exit_hook() -> None:
+    global _exit_hook_registered
+    if not _exit_hook_registered:
+        atexit.register(_free_open_renderers)
+        _exit_hook_registered = True
+
+
+def _free_open_renderers() -> None:
+    for renderer in list(_open_renderers):
+        renderer.close()
 
 
 def _free_gl(context: mujoco.MjrContext, gl) -> None:
