@@ -17,12 +17,14 @@ makes a step 2.7-3.0x cheaper (measured here). The measured differences from alo
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
 from alohakit.robot import MAX_REWARD
 from alohakit.sim.llvm_order import load_triton_before_mesa
+from alohakit.sim.render import headless_backend
 
 #: Our task names -> gym-aloha's registered ids.
 GYM_ALOHA_IDS = {"transfer_cube": "gym_aloha/AlohaTransferCube-v0", "insertion": "gym_aloha/AlohaInsertion-v0"}
@@ -68,6 +70,10 @@ class GymAlohaEnv:
 
     def __init__(self, spec: GymAlohaSpec) -> None:
         load_triton_before_mesa()  # dm_control's EGL is Mesa's too: the same crash as our renderer's
+        if "MUJOCO_GL" not in os.environ:
+            # dm_control reads MUJOCO_GL once, at its import, and defaults to GLFW, which
+            # needs a display: give it the headless backend alohakit's renderer uses here.
+            os.environ["MUJOCO_GL"] = headless_backend()
         import gym_aloha  # noqa: F401  (registers the ids)
         import gymnasium as gym
 

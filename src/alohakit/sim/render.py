@@ -71,6 +71,14 @@ def create_gl_context(width: int, height: int):
     )
 
 
+def headless_backend() -> str:
+    """The backend name create_gl_context uses in this process ("egl" or "osmesa"; a 1x1
+    context is created and freed to find it the first time)."""
+    if _working_backend is None:
+        create_gl_context(1, 1).free()
+    return _working_backend
+
+
 class CameraRenderer:
     """Renders a fixed list of the model's cameras at one resolution.
 
