@@ -70,9 +70,10 @@ class GymAlohaEnv:
 
     def __init__(self, spec: GymAlohaSpec) -> None:
         load_triton_before_mesa()  # dm_control's EGL is Mesa's too: the same crash as our renderer's
-        if "MUJOCO_GL" not in os.environ:
+        if "MUJOCO_GL" not in os.environ and spec.cameras:
             # dm_control reads MUJOCO_GL once, at its import, and defaults to GLFW, which
-            # needs a display: give it the headless backend alohakit's renderer uses here.
+            # needs a display: give it the headless backend alohakit's renderer uses here
+            # (physics alone, without cameras, needs no GL context at all).
             os.environ["MUJOCO_GL"] = headless_backend()
         import gym_aloha  # noqa: F401  (registers the ids)
         import gymnasium as gym
