@@ -49,14 +49,18 @@ def test_trivial_policy_rolls_out_in_both_envs(spec):
     assert not result.success and result.max_reward == 0
 
 
-def test_gym_aloha_renders_headless_when_mujoco_gl_is_unset():
+def test_gym_aloha_renders_headless_when_mujoco_gl_is_unset_and_exits_cleanly():
     """dm_control defaults to GLFW, which needs a display; the adapter hands it the renderer's
-    headless backend. A subprocess: this process has chosen its backends already."""
+    headless backend. At exit dm_control's hook terminates the EGL display it shares with
+    alohakit's renderer, left open here: no traceback. A subprocess: this process has chosen
+    its backends already."""
     import os
     import subprocess
     import sys
 
-    script = ("from alohakit.gym_aloha_env import GymAlohaSpec, make_gym_aloha_env\n"
+    script = ("from alohakit.sim import SimSpec, make_env\n"
+              "ours = make_env(SimSpec('transfer_cube', height=24, width=32)); ours.reset(seed=0)\n"
+              "from alohakit.gym_aloha_env import GymAlohaSpec, make_gym_aloha_env\n"
               "env = make_gym_aloha_env(GymAlohaSpec('transfer_cube', cameras=('top',), episode_len=5))\n"
               "obs, _ = env.reset(seed=0)\n"
               "assert obs['images']['top'].shape == (480, 640, 3) and obs['images']['top'].any()\n"
@@ -64,6 +68,7 @@ def test_gym_aloha_renders_headless_when_mujoco_gl_is_unset():
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY")}
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
     assert result.returncode == 0, result.stderr[-2000:]
+    assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr, result.stderr[-2000:]
 
 
 @pytest.mark.parametrize("task", ["transfer_cube", "insertion"])

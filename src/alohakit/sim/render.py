@@ -186,7 +186,16 @@ def _register_exit_hook() -> None:
 
 def _free_open_renderers() -> None:
     for renderer in list(_open_renderers):
-        renderer.close()
+        try:
+            renderer.close()
+        except Exception as error:  # noqa: BLE001 - at exit, a context that cannot be freed is gone already
+            # Another library's exit hook ran first and terminated the shared EGL display
+            # (dm_control's EGL renderer registers one, gym-aloha's env uses it), which
+            # released its contexts with it. Nothing is left to free; mujoco.egl's
+            # GLContext.__del__ must not try again at teardown (it checks its _context).
+            logger.debug("renderer's GL context already released at exit (%s)", error)
+            renderer._gl._context = None
+            renderer._gl = renderer._context = None
 
 
 def _free_gl(context: mujoco.MjrContext, gl) -> None:
