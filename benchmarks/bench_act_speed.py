@@ -5,6 +5,7 @@ Cases (each in its own subprocess, so peak memory is per case):
   paper-4cam fp32 / bf16   the paper preset with 4 cameras (the real rig)
   paper1dec-1cam fp32/bf16 the paper preset with 1 decoder layer: LeRobot's default model
   cpu fp32 / bf16          the cpu preset (one 120x160 camera)
+  cpufrozen fp32 / bf16    the cpu preset with the frozen batch norm it had before
 
 A training step is forward + loss + backward + fused AdamW step at batch 8 on a prepared
 batch (no data loading). A control step is one `ACTPolicy.select_action` with temporal
@@ -69,6 +70,10 @@ CASES = {
     "paper1dec-1cam-bf16": ("paper", {"dec_layers": 1}, "bf16"),
     "cpu-fp32": ("cpu", {}, "fp32"),
     "cpu-bf16": ("cpu", {}, "bf16"),
+    # the cpu preset's norm before it became trainable batch norm: frozen folds into the
+    # convolutions, batch norm runs as modules in training (both fold at inference)
+    "cpufrozen-fp32": ("cpu", {"backbone_norm": "frozen"}, "fp32"),
+    "cpufrozen-bf16": ("cpu", {"backbone_norm": "frozen"}, "bf16"),
 }
 # the LeRobot runs of this script: label -> (cameras, decoder layers)
 LEROBOT_SHAPES = {"paper-1cam": (1, 7), "paper-4cam": (4, 7), "paper1dec-1cam": (1, 1)}

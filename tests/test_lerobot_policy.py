@@ -57,9 +57,12 @@ def _chunk(run_dir, qpos, images):
     return out * norm["action"][1] + norm["action"][0]
 
 
-@pytest.mark.parametrize("decoder", [[], ["dec_layers=3", "decoder_output_layer=first"]])
-def test_round_trip_gives_the_same_actions(tmp_path, write_episodes, decoder):
-    run = _run(tmp_path, write_episodes, *decoder)
+@pytest.mark.parametrize("extra", [["backbone_norm=frozen"], ["backbone_norm=frozen", "dec_layers=3",
+                                                             "decoder_output_layer=first"], ["backbone_norm=batch"]])
+def test_round_trip_gives_the_same_actions(tmp_path, write_episodes, extra):
+    """Trainable batch norm comes back as LeRobot's frozen one holding its trained statistics:
+    the inference copies (both folded) give the same actions, as for frozen batch norm."""
+    run = _run(tmp_path, write_episodes, *extra)
     assert cli_main(["export", "--run", str(run), "--to", "lerobot", str(tmp_path / "lr"), "--checkpoint", "last"]) == 0
     config = json.loads((tmp_path / "lr" / "config.json").read_text())
     assert config["n_decoder_layers"] == 1 and config["type"] == "act"
@@ -67,7 +70,11 @@ def test_round_trip_gives_the_same_actions(tmp_path, write_episodes, decoder):
     assert cli_main(["import-lerobot", str(tmp_path / "lr"), "--out", str(tmp_path / "back")]) == 0
     back = load_run(tmp_path / "back")
     assert back.config.cameras == ("top", "angle") and back.config.image_size == (64, 96)
+    assert back.config.backbone_norm == "frozen"
     qpos, images = _inputs()
+    if "backbone_norm=batch" in extra:  # trained statistics, which the comparison would miss if dropped
+        from safetensors.torch import load_file
+        assert load_file(str(run / "last.safetensors"))["backbone.body.bn1.running_mean"].abs().max() > 1e-2
     np.testing.assert_array_equal(_chunk(run, qpos, images), _chunk(tmp_path / "back", qpos, images))
     a = load_policy(run, "last").select_action({"qpos": qpos, "images": images})
     b = load_policy(tmp_path / "back", "best").select_action({"qpos": qpos, "images": images})
@@ -79,6 +86,8 @@ def test_refusals_name_the_field(tmp_path, write_episodes):
         check_exportable(make_config("cpu", pre_norm=True))
     with pytest.raises(ValueError, match="backbone_dilation=True"):
         check_exportable(make_config("cpu", backbone_dilation=True))
+    with pytest.raises(ValueError, match="backbone_norm=group"):
+        check_exportable(make_config("cpu", backbone_norm="group"))
     run = _run(tmp_path, write_episodes)
     assert cli_main(["export", "--run", str(run), "--to", "lerobot", str(tmp_path / "lr"), "--checkpoint", "last"]) == 0
     config_path = tmp_path / "lr" / "config.json"
@@ -100,9 +109,9 @@ def test_refusals_name_the_field(tmp_path, write_episodes):
 
 @pytest.mark.skipif(not LEROBOT_PYTHON.is_file(), reason=f"no LeRobot venv at {LEROBOT_PYTHON} "
                     "(set ALOHAKIT_LEROBOT_PYTHON to a python with lerobot 0.4.4)")
-@pytest.mark.parametrize("decoder", [[], ["dec_layers=2"]])
-def test_lerobot_loads_the_export_and_gives_the_same_actions(tmp_path, write_episodes, decoder):
-    run = _run(tmp_path, write_episodes, *decoder)
+@pytest.mark.parametrize("extra", [[], ["dec_layers=2"], ["backbone_norm=frozen"]])
+def test_lerobot_loads_the_export_and_gives_the_same_actions(tmp_path, write_episodes, extra):
+    run = _run(tmp_path, write_episodes, *extra)
     out = tmp_path / "lr"
     assert cli_main(["export", "--run", str(run), "--to", "lerobot", str(out), "--checkpoint", "last"]) == 0
     qpos, images = _inputs(1)

@@ -17,7 +17,9 @@ safetensors, so export writes both pipelines and import reads the preprocessor's
 
 The two models compute the same function when (`check_exportable` refuses the rest, naming
 the field and its value): post-norm layers (``pre_norm`` False), ReLU feed-forward,
-ResNet18 without dilation, the decoder (LeRobot runs every decoder layer; our
+ResNet18 without dilation and with batch norm (frozen, or trainable: in eval mode
+a trained BatchNorm2d is the affine map of LeRobot's FrozenBatchNorm2d with the same four
+tensors, so an export computes the trained model's inference function), the decoder (LeRobot runs every decoder layer; our
 ``decoder_output_layer="first"`` with more layers is the same as its first layer alone, which
 is what export writes; with "last" every layer is exported and run, as LeRobot does), equal d_model/heads/ff/latent/chunk size, one observation step, all
 cameras at one image size, and mean/std normalization. Images: LeRobot feeds float [0, 1]
@@ -84,8 +86,8 @@ def check_exportable(act: ACTConfig) -> None:
     """Raises ValueError naming the first field whose value LeRobot's ACT cannot express."""
     if act.pre_norm:
         raise ValueError("pre_norm=True: the export supports post-norm ACT (pre_norm=False) only")
-    if act.backbone_norm != "frozen":
-        raise ValueError(f"backbone_norm={act.backbone_norm}: LeRobot's ACT has frozen batch norm only")
+    if act.backbone_norm == "group":  # batch norm exports: at inference it is the frozen one's affine map
+        raise ValueError("backbone_norm=group: LeRobot's ACT has (frozen) batch norm only")
     if act.backbone_dilation:  # its replace_final_stride_with_dilation builds torchvision's resnet18, which refuses it
         raise ValueError("backbone_dilation=True: LeRobot's ACT cannot dilate a resnet18")
     if not act.cameras and not act.env_state_dim:
@@ -110,6 +112,8 @@ def to_lerobot_state(state: dict[str, torch.Tensor], act: ACTConfig) -> dict[str
         if act.decoder_output_layer == "first" and key.startswith("decoder.layers.") \
                 and not key.startswith("decoder.layers.0."):
             continue  # never run: the first layer alone is the same function
+        if key.endswith(".num_batches_tracked"):
+            continue  # trainable batch norm's counter; FrozenBatchNorm2d has none
         name = _to_lerobot_key(key)
         parts = name.rsplit(".", 2)  # [..., "q_proj", "weight"]
         if len(parts) == 3 and parts[1] in QKV:

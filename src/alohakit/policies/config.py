@@ -65,8 +65,10 @@ class ACTConfig:
             FrozenBatchNorm2d: fixed statistics, meant for ImageNet weights; from scratch
             they stay at mean 0, std 1); "group" (GroupNorm, 32 groups, trainable affine,
             no batch statistics); "batch" (trainable BatchNorm2d with running statistics,
-            which DDP then broadcasts). Which of these learns best from scratch is not
-            measured yet.
+            which DDP then broadcasts). From scratch, trainable batch norm trained better
+            than frozen on both sim tasks (experiments/backbone_norm_cpu.toml and
+            insertion_push_cpu.toml, results in the README), so the cpu preset uses it;
+            the paper presets keep frozen for ImageNet weights.
         backbone_dilation: layer4 dilated instead of strided, so the image features come at
             stride 16 instead of 32 (DETR's DC5, its ``--dilation``; LeRobot's
             ``replace_final_stride_with_dilation``): four times the image tokens, for small
@@ -217,6 +219,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         # groups, the rate the state preset and the bf16 loss-curve check train at.
         "lr": 1e-4,
         "lr_backbone": 1e-4,
+        # From scratch the frozen batch norm is the identity; trainable batch norm learned
+        # better on Transfer Cube and Insertion (README, "backbone normalization").
+        "backbone_norm": "batch",
     },
     # No images: qpos plus the privileged env_state as tokens, for fast checks of the
     # chunking, CVAE and ensembling machinery. env_state_dim 7 is the transfer-cube box
@@ -250,7 +255,7 @@ def preset_warning(preset: str, cfg: ACTConfig) -> str | None:
                 f"torchvision's resnet18-f37072fd.pth); without them the ResNet trains from scratch at "
                 f"lr_backbone {cfg.lr_backbone:g} with backbone_norm={cfg.backbone_norm}: expect far "
                 f"lower success than the paper (for a from-scratch backbone consider --set "
-                f"backbone_norm=group or the cpu preset)")
+                f"backbone_norm=batch or the cpu preset)")
     return None
 
 
