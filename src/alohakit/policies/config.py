@@ -220,7 +220,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "lr": 1e-4,
         "lr_backbone": 1e-4,
         # From scratch the frozen batch norm is the identity; trainable batch norm learned
-        # better on Transfer Cube and Insertion (README, "backbone normalization").
+        # better on Transfer Cube and Insertion (README: backbone_norm_cpu.toml, the Insertion cells).
         "backbone_norm": "batch",
     },
     # No images: qpos plus the privileged env_state as tokens, for fast checks of the
