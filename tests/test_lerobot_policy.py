@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 
 from alohakit.checkpoint import load_run
 from alohakit.cli import main as cli_main
@@ -73,7 +74,6 @@ def test_round_trip_gives_the_same_actions(tmp_path, write_episodes, extra):
     assert back.config.backbone_norm == "frozen"
     qpos, images = _inputs()
     if "backbone_norm=batch" in extra:  # trained statistics, which the comparison would miss if dropped
-        from safetensors.torch import load_file
         assert load_file(str(run / "last.safetensors"))["backbone.body.bn1.running_mean"].abs().max() > 1e-2
     np.testing.assert_array_equal(_chunk(run, qpos, images), _chunk(tmp_path / "back", qpos, images))
     a = load_policy(run, "last").select_action({"qpos": qpos, "images": images})
@@ -100,7 +100,6 @@ def test_refusals_name_the_field(tmp_path, write_episodes):
             import_lerobot(tmp_path / "lr", tmp_path / f"x_{field}")
     stats = tmp_path / "lr" / "policy_preprocessor_step_3_normalizer_processor.safetensors"
     config_path.write_text(json.dumps(config))
-    from safetensors.torch import load_file, save_file
     tensors = load_file(str(stats))
     save_file({**tensors, "observation.images.top.mean": torch.full((3, 1, 1), 0.5)}, str(stats))
     with pytest.raises(ValueError, match="observation.images.top is normalized with mean/std"):
