@@ -155,6 +155,36 @@ def test_replaying_the_scripted_actions_succeeds_and_standing_still_fails():
     assert 4 * 10 < replay.episode_return <= 4 * 400
 
 
+class DivergeAt:
+    """Holds the start pose, and at one step drives the sim's state beyond MuJoCo's limits
+    (as a policy whose commands blow the physics up would)."""
+
+    def __init__(self, env, step: int):
+        self._env, self._step, self._t = env, step, 0
+
+    def reset(self) -> None:
+        self._t = 0
+
+    def select_action(self, obs) -> np.ndarray:
+        if self._t == self._step:
+            self._env.data.qvel[0] = 1e11
+        self._t += 1
+        return start_qpos()
+
+
+def test_a_rollout_whose_sim_diverged_is_counted_in_the_results():
+    from alohakit.sim import make_env
+
+    env = make_env(SimSpec(TASK, cameras=(), episode_len=20))
+    diverged = ev.rollout(env, DivergeAt(env, 5), SEED, 20)
+    calm = ev.rollout(env, StandStill(), SEED, 20)
+    env.close()
+    assert (diverged.unstable_steps, diverged.steps, calm.unstable_steps) == (1, 20, 0)
+    results = metrics.results_dict(TASK, [diverged, calm], {})
+    assert results["unstable_rollouts"] == 1
+    assert [r["unstable_steps"] for r in results["rollouts"]] == [1, 0]
+
+
 class EveryThirdStep:
     """Reads the camera every third step, as a chunked policy reads it when it queries."""
 

@@ -149,7 +149,7 @@ def fake_evaluate(cell, run_dir, checkpoint, mode, seed, episodes, out, episode_
         k = FAKE_SUCCESS[(cell.group, cell.seed)]
     results = {"episodes": episodes, "successes": k, "success_rate": k / episodes, "mean_return": float(k),
                "success_ci95": list(wilson_interval(k, episodes)), "latency_ms": {"mean": 1.0},
-               "stages": {"Touched": min(1.0, (k + 1) / episodes), "Lifted": k / episodes, "Transfer": k / episodes}}
+               "unstable_rollouts": int(cell.seed == 1), "stages": {"Touched": min(1.0, (k + 1) / episodes), "Lifted": k / episodes, "Transfer": k / episodes}}
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(json.dumps(results))
     return results
@@ -360,7 +360,8 @@ def test_aggregate_matches_hand_computed_figures(tmp_path):
     table = (out / "results.md").read_text()
     assert "| ACT | 88 ± 18 | 75 ± 35 | 75 ± 35 |" in table
     assert "| ACT (chunk_size=10) | 75 ± 35 | 50 ± 35 | 50 ± 35 |" in table
-    assert "| ACT | transfer_cube | cube | 1 | 10 | 2/4 | 15–85 % | last/te0.01 |" in table
+    assert "| ACT | transfer_cube | cube | 1 | 10 | 2/4 | 15–85 % | last/te0.01 | 1 |" in table
+    assert "| ACT | transfer_cube | cube | 0 | 10 | 4/4 | 51–100 % | last/chunked | 0 |" in table
     assert "k__chunk_size=1__seed0 ([[cell]] 2): RuntimeError: the fake diverged" in table
     assert json.loads((out / "results.json").read_text())["groups"][0]["success"] == [75, pytest.approx(std)]
     assert [Path(p).name for p in summary["plots"]] == ["sweep_chunk_size.png"]
@@ -446,6 +447,8 @@ def test_table_reads_like_the_papers_table_1():
     assert "| ACT | 97 \\| 82 | 90 \\| 60 | 86 \\| 50 | 93 \\| 76 | 90 \\| 66 | 32 \\| 20 |" in table
     assert table.index("| BeT |") < table.index("| ACT |")
     assert "Cube Transfer: tc_s (scripted) | tc_h (human)" in table
+    # a result from before the env counted diverged rollouts says so rather than 0
+    assert "| BeT | transfer_cube | tc_s | 0 | 10 | 1/2 | 10–90 % | best/chunked | not counted |" in table
 
 
 def test_cells_of_one_method_on_one_data_get_rows_of_their_own():

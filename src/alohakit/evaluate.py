@@ -169,6 +169,7 @@ def rollout(env, policy, seed: int, episode_len: int, on_frame: FrameSink | None
         steps=steps,
         latencies_s=latencies[:steps],
         policy_stats=stats() if callable(stats) else None,
+        unstable_steps=int(info.get("unstable_steps", 0)),
     )
 
 
@@ -352,6 +353,9 @@ def evaluate(
             result.success = bool(judge(result))
         logger.info("rollout seed %d: max reward %d, return %.0f",
                     result.seed, result.max_reward, result.episode_return)
+        if result.unstable_steps:
+            logger.warning("rollout seed %d: the sim diverged in %d step(s) and MuJoCo reset it; "
+                           "stages after the first do not count", result.seed, result.unstable_steps)
         if progress is not None:
             progress(result)
         results.append(result)

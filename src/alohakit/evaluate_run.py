@@ -184,6 +184,9 @@ def format_summary(results: dict[str, Any]) -> str:
         f"stages: {stages}; mean return {results['mean_return']:.1f}",
         f"policy latency per step: mean {lat['mean']:.2f} ms, p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms",
     ]
+    if results.get("unstable_rollouts"):
+        lines.append(f"the sim diverged in {results['unstable_rollouts']} rollout(s): MuJoCo reset their state, "
+                     "and no stage after that counts")
     lines += _timing_lines(results.get("timing"))
     lines += _overlap_lines(results)
     lines += [f"video: {v}" for v in results["videos"]]

@@ -37,6 +37,9 @@ class Rollout:
         policy_stats: the policy's own figures of the rollout, when it reports them
             (``policy.rollout_stats()``; `alohakit.policies.overlapped`: loop rate, late
             chunks, misses).
+        unstable_steps: steps in which the sim diverged and MuJoCo reset its state (the
+            env's ``info["unstable_steps"]``; no stage counts after the first). 0 for an
+            env that does not report it (the real robot, gym-aloha).
     """
 
     seed: int
@@ -47,6 +50,7 @@ class Rollout:
     latencies_s: np.ndarray
     video: str | None = None
     policy_stats: dict | None = None
+    unstable_steps: int = 0
 
 
 def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
@@ -88,7 +92,8 @@ def summarize(task: str, rollouts: Sequence[Rollout]) -> dict[str, Any]:
         A dict with ``episodes``, ``successes``, ``success_rate``, ``success_ci95``
         (Wilson, [low, high]), ``stages`` (Table 1 column -> fraction of rollouts that
         reached it), ``reward_reached`` (stage 1..MAX_REWARD -> fraction), ``mean_return``,
-        ``latency_ms`` (``mean`` and ``p99`` over all steps of all rollouts, and ``max``).
+        ``unstable_rollouts`` (rollouts in which the sim diverged), ``latency_ms`` (``mean``
+        and ``p99`` over all steps of all rollouts, and ``max``).
     """
     if not rollouts:
         raise ValueError("summarize needs at least one rollout")
@@ -111,6 +116,7 @@ def summarize(task: str, rollouts: Sequence[Rollout]) -> dict[str, Any]:
             {str(s): float(np.mean(max_rewards >= s)) for s in range(1, MAX_REWARD + 1)} if info else {}
         ),
         "mean_return": float(np.mean([r.episode_return for r in rollouts])),
+        "unstable_rollouts": sum(r.unstable_steps > 0 for r in rollouts),
         "latency_ms": {
             "mean": float(latencies_ms.mean()) if latencies_ms.size else 0.0,
             "p99": float(np.percentile(latencies_ms, 99)) if latencies_ms.size else 0.0,
@@ -134,6 +140,7 @@ def results_dict(task: str, rollouts: Sequence[Rollout], settings: dict[str, Any
                 "max_reward": r.max_reward,
                 "return": r.episode_return,
                 "steps": r.steps,
+                "unstable_steps": r.unstable_steps,
                 "latency_ms_mean": float(r.latencies_s.mean() * 1e3) if r.steps else 0.0,
                 **({"policy_stats": r.policy_stats} if r.policy_stats is not None else {}),
             }

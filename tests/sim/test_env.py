@@ -36,7 +36,7 @@ def test_reset_observation_layout(joint_env):
     # Start pose; the gripper entry is the normalized start finger position.
     np.testing.assert_allclose(obs["qpos"], start_qpos(), atol=1e-12)
     np.testing.assert_array_equal(obs["qvel"], 0.0)
-    assert info == {"is_success": False, "max_reward": 0, "reward": 0}
+    assert info == {"is_success": False, "max_reward": 0, "reward": 0, "unstable_steps": 0}
     assert joint_env.max_reward == MAX_REWARD and joint_env.dt == 0.02 and joint_env.cameras == ()
     assert obs in joint_env.observation_space
 
@@ -74,6 +74,30 @@ def test_truncation_after_episode_len():
     obs, _ = env.reset(seed=0)
     flags = [env.step(obs["qpos"])[2:4] for _ in range(5)]
     assert flags == [(False, False)] * 4 + [(False, True)]
+    env.close()
+
+
+def test_no_stage_counts_once_mujoco_has_reset_a_diverged_state(monkeypatch):
+    env = make_env(SimSpec("transfer_cube", cameras=()))
+    obs, _ = env.reset(seed=0)
+    fingers = [env.model.geom(f"vx300s_right/10_{side}_gripper_finger").id for side in ("left", "right")]
+    between = env.data.geom_xpos[fingers].mean(axis=0)
+    # The cube held in the air by the right gripper: stage 2 before anything diverges.
+    obs, info = env.reset(seed=0, options={"object_pose": [*between, 1.0, 0, 0, 0]})
+    assert info["max_reward"] == 2 and info["unstable_steps"] == 0
+    env.data.qvel[0] = 1e11  # above mjMAXVAL: MuJoCo warns and resets mjData in this step
+    _, reward, _, _, info = env.step(obs["qpos"])
+    assert info["unstable_steps"] == 1 and reward == 0 and info["max_reward"] == 2
+    # the model's default state (plus the step's remaining substeps), not the episode's
+    np.testing.assert_allclose(env.data.qpos, env.model.qpos0, atol=0.02)
+    # A stage the task would award from the reset state is not the policy's.
+    monkeypatch.setattr(env._task, "reward", lambda data: MAX_REWARD)
+    _, reward, _, _, info = env.step(obs["qpos"])
+    assert reward == 0 and info["max_reward"] == 2 and not info["is_success"] and info["unstable_steps"] == 1
+    # A new episode counts again: the same stage is awarded without a divergence.
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(obs["qpos"])
+    assert reward == MAX_REWARD and info["is_success"] and info["unstable_steps"] == 0
     env.close()
 
 
@@ -196,7 +220,7 @@ def test_registered_ids(env_id):
     )
     obs, reward, terminated, truncated, info = env.step(action)
     assert env.unwrapped.task_name == ENV_IDS[env_id][0]
-    assert set(info) == {"is_success", "max_reward", "reward"}
+    assert set(info) == {"is_success", "max_reward", "reward", "unstable_steps"}
     env.close()
 
 

@@ -152,7 +152,7 @@ def run_cell(cell: Cell, out: Path, backend: Backend) -> dict[str, Any]:
         "episode_len": test.get("settings", {}).get("episode_len", episode_len),
         "validation": candidates, "chosen": {"checkpoint": pick["checkpoint"], "mode": pick["mode"]},
         "test": {key: test[key] for key in ("episodes", "successes", "success_rate", "success_ci95", "stages",
-                                            "mean_return", "latency_ms") if key in test},
+                                            "mean_return", "unstable_rollouts", "latency_ms") if key in test},
     }
     write_json(result_path, result)
     (where / "error.json").unlink(missing_ok=True)

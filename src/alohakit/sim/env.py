@@ -32,6 +32,12 @@ from alohakit.sim.suite import CONTROLS, task_info
 
 MOCAP_ACTION_DIM = 16  # per arm xyz (3), quat wxyz (4), gripper normalized (1); left first
 
+#: MuJoCo's warnings for a diverged state (NaN, Inf or above mjMAXVAL in qpos, qvel or qacc);
+#: on each, mj_step resets mjData to the model's default state unless auto-reset is
+#: disabled (MuJoCo docs, "mjtWarning" and "mjtDisableBit: mjDSBL_AUTORESET").
+DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                       mujoco.mjtWarning.mjWARN_BADQACC)
+
 
 class _Robot:
     """Named access to the two arms' joints, finger actuators and mocap bodies."""
@@ -127,6 +133,7 @@ class AlohaSimEnv(gym.Env):
             self._weld_ids = self._find_welds()
         self._steps = 0
         self._max_stage = 0
+        self._unstable_steps = 0
         self._was_reset = False
         self.observation_space = spaces.Dict(
             {
@@ -190,6 +197,7 @@ class AlohaSimEnv(gym.Env):
             self._robot.set_gripper_ctrl(d, np.zeros(2))
         mujoco.mj_forward(m, d)
         self._steps = 0
+        self._unstable_steps = 0
         self._was_reset = True
         stage = self._task.reward(d)
         self._max_stage = stage
@@ -212,6 +220,8 @@ class AlohaSimEnv(gym.Env):
         else:
             self._apply_mocap(action.reshape(2, 8))
         m, d = self.model, self.data
+        for warning in DIVERGENCE_WARNINGS:
+            d.warning[warning].number = 0
         # mj_step2 + mj_step(n - 1) + mj_step1 is n full steps, and leaves positions,
         # contacts and sensors computed for the final state (what the reward reads) without
         # computing them twice.
@@ -219,7 +229,12 @@ class AlohaSimEnv(gym.Env):
         mujoco.mj_step(m, d, self._n_substeps - 1)
         mujoco.mj_step1(m, d)
         self._steps += 1
-        stage = self._task.reward(d)
+        if any(d.warning[warning].number for warning in DIVERGENCE_WARNINGS):
+            self._unstable_steps += 1
+        # Once MuJoCo has reset a diverged state, the objects and arms are where the model
+        # file puts them, not where the episode brought them: no stage reached from there
+        # is the policy's, so the rest of the episode earns nothing.
+        stage = 0 if self._unstable_steps else self._task.reward(d)
         self._max_stage = max(self._max_stage, stage)
         truncated = self._steps >= self.episode_len
         return self._observation(), stage, False, truncated, self._info(stage)
@@ -253,6 +268,7 @@ class AlohaSimEnv(gym.Env):
             "is_success": self._max_stage == MAX_REWARD,
             "max_reward": self._max_stage,
             "reward": stage,
+            "unstable_steps": self._unstable_steps,
         }
 
     def _apply_mocap(self, a: np.ndarray) -> None:
