@@ -49,6 +49,22 @@ def test_trivial_policy_rolls_out_in_both_envs(spec):
     assert not result.success and result.max_reward == 0
 
 
+@pytest.mark.parametrize("spec", [SimSpec("transfer_cube", cameras=(), episode_len=20),
+                                  GymAlohaSpec("transfer_cube", cameras=(), episode_len=20)],
+                         ids=["alohakit", "gym-aloha"])
+def test_a_diverged_state_is_counted_in_both_envs_not_raised(spec):
+    env = build_env(spec)
+    try:
+        obs, _ = env.reset(seed=7)
+        data = env.physics.data if isinstance(spec, GymAlohaSpec) else env.data
+        data.qvel[0] = 1e11  # above mjMAXVAL: dm_control alone would raise PhysicsError here
+        _, reward, _, _, info = env.step(obs["qpos"])
+        _, _, _, _, later = env.step(obs["qpos"])
+    finally:
+        env.close()
+    assert (info["unstable_steps"], reward, info["max_reward"], later["unstable_steps"]) == (1, 0, 0, 1)
+
+
 def test_gym_aloha_renders_headless_when_mujoco_gl_is_unset_and_exits_cleanly():
     """dm_control defaults to GLFW, which needs a display; the adapter hands it the renderer's
     headless backend. At exit dm_control's hook terminates the EGL display it shares with

@@ -163,8 +163,7 @@ def rollout(env, policy, seed: int, episode_len: int, on_frame: FrameSink | None
     stats = getattr(policy, "rollout_stats", None)
     return Rollout(
         seed=seed,
-        max_reward=max_reward,
-        success=max_reward >= MAX_REWARD,
+        max_reward=max_reward, success=max_reward >= MAX_REWARD,
         episode_return=total,
         steps=steps,
         latencies_s=latencies[:steps],
@@ -351,11 +350,9 @@ def evaluate(
     for result in tasks:
         if judge is not None:
             result.success = bool(judge(result))
-        logger.info("rollout seed %d: max reward %d, return %.0f",
-                    result.seed, result.max_reward, result.episode_return)
-        if result.unstable_steps:
-            logger.warning("rollout seed %d: the sim diverged in %d step(s) and MuJoCo reset it; "
-                           "stages after the first do not count", result.seed, result.unstable_steps)
+        diverged = f"; the sim diverged in {result.unstable_steps} step(s), nothing after the first counts"
+        logger.log(logging.WARNING if result.unstable_steps else logging.INFO, "rollout seed %d: max reward %d, "
+                   "return %.0f%s", result.seed, result.max_reward, result.episode_return, diverged * bool(result.unstable_steps))
         if progress is not None:
             progress(result)
         results.append(result)

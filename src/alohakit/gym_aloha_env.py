@@ -8,7 +8,9 @@ What the adapter adds: ``qvel`` and ``env_state`` read from their physics with t
 own getters (their observation has only ``pixels.top`` and ``agent_pos``), ``info`` with
 ``max_reward`` and ``is_success`` over the episode so far, and truncation after the run's
 episode length (their registration cuts at 300 steps; ``max_episode_steps`` overrides it).
-What it leaves out: their task renders ``top``, ``angle`` and ``front_close`` at 480x640 on
+Where their physics diverges, dm_control raises ``PhysicsError`` and the rollout would end
+in a crash; the adapter lets MuJoCo reset the state as alohakit's env does and applies the
+same rule (``info["unstable_steps"]``, no stage after the first). What it leaves out: their task renders ``top``, ``angle`` and ``front_close`` at 480x640 on
 every step and their observation returns only ``top``; the adapter renders only the
 cameras asked for (``top`` or none), which changes no returned pixel and no physics and
 makes a step 2.7-3.0x cheaper (measured here). The measured differences from alohakit's env are in the README
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from alohakit.robot import MAX_REWARD
+from alohakit.sim.env import DIVERGENCE_WARNINGS
 from alohakit.sim.llvm_order import load_triton_before_mesa
 from alohakit.sim.render import headless_backend
 
@@ -90,6 +93,7 @@ class GymAlohaEnv:
         task = self._dm_env.task
         task.get_observation = _observation_of(task, spec.cameras)
         self._max_stage = 0
+        self._unstable_steps = 0
 
     @property
     def physics(self):
@@ -110,11 +114,19 @@ class GymAlohaEnv:
             sim.BOX_POSE[0] = np.asarray(options["object_pose"], dtype=np.float64)
             obs = self._env.unwrapped._format_raw_obs(self._dm_env.reset().observation)
         self._max_stage = 0  # their reset reports no reward: stage 0 before the first step
+        self._unstable_steps = 0
         return self._observation(obs), self._info(0)
 
     def step(self, action):
-        obs, reward, terminated, truncated, _ = self._env.step(np.asarray(action, dtype=np.float64))
-        stage = int(reward)
+        physics = self.physics
+        data = physics.data.ptr
+        for warning in DIVERGENCE_WARNINGS:
+            data.warning[warning].number = 0
+        with physics.suppress_physics_errors():
+            obs, reward, terminated, truncated, _ = self._env.step(np.asarray(action, dtype=np.float64))
+        if any(data.warning[warning].number for warning in DIVERGENCE_WARNINGS):
+            self._unstable_steps += 1
+        stage = 0 if self._unstable_steps else int(reward)  # the rule of alohakit.sim.env
         self._max_stage = max(self._max_stage, stage)
         return self._observation(obs), stage, bool(terminated), bool(truncated), self._info(stage)
 
@@ -130,7 +142,8 @@ class GymAlohaEnv:
                 "images": images, "env_state": np.asarray(task.get_env_state(physics), dtype=np.float64)}
 
     def _info(self, stage: int) -> dict:
-        return {"is_success": self._max_stage == MAX_REWARD, "max_reward": self._max_stage, "reward": stage}
+        return {"is_success": self._max_stage == MAX_REWARD, "max_reward": self._max_stage, "reward": stage,
+                "unstable_steps": self._unstable_steps}
 
 
 def _observation_of(task, cameras: tuple[str, ...]):
