@@ -350,9 +350,9 @@ def evaluate(
     for result in tasks:
         if judge is not None:
             result.success = bool(judge(result))
-        diverged = f"; the sim diverged in {result.unstable_steps} step(s), nothing after the first counts"
-        logger.log(logging.WARNING if result.unstable_steps else logging.INFO, "rollout seed %d: max reward %d, "
-                   "return %.0f%s", result.seed, result.max_reward, result.episode_return, diverged * bool(result.unstable_steps))
+        diverged = f"; the sim diverged in {result.unstable_steps} step(s), no stage after the first counts"
+        logger.log(logging.WARNING if result.unstable_steps else logging.INFO, "rollout seed %d: max reward %d, return "
+                   "%.0f%s", result.seed, result.max_reward, result.episode_return, diverged * (result.unstable_steps > 0))
         if progress is not None:
             progress(result)
         results.append(result)

@@ -10,8 +10,9 @@ own getters (their observation has only ``pixels.top`` and ``agent_pos``), ``inf
 episode length (their registration cuts at 300 steps; ``max_episode_steps`` overrides it).
 Where their physics diverges, dm_control raises ``PhysicsError`` and the rollout would end
 in a crash; the adapter lets MuJoCo reset the state as alohakit's env does and applies the
-same rule (``info["unstable_steps"]``, no stage after the first). What it leaves out: their task renders ``top``, ``angle`` and ``front_close`` at 480x640 on
-every step and their observation returns only ``top``; the adapter renders only the
+same rule (``info["unstable_steps"]``, no stage after the first). What it leaves out: their
+task renders ``top``, ``angle`` and ``front_close`` at 480x640 on every step and their
+observation returns only ``top``; the adapter renders only the
 cameras asked for (``top`` or none), which changes no returned pixel and no physics and
 makes a step 2.7-3.0x cheaper (measured here). The measured differences from alohakit's env are in the README
 ("LeRobot datasets and checkpoints").

@@ -39,7 +39,7 @@ class Rollout:
             chunks, misses).
         unstable_steps: steps in which the sim diverged and MuJoCo reset its state (the
             env's ``info["unstable_steps"]``; no stage counts after the first). 0 for an
-            env that does not report it (the real robot, gym-aloha).
+            env that does not report it (the real robot).
     """
 
     seed: int
