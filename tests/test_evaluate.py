@@ -415,6 +415,8 @@ def test_results_say_which_seed_set_what_was_chosen_on_what_and_time_queries_apa
     assert timing["per_query_ms"]["count"] == EPISODE_LEN // 5 and timing["per_step_ms"]["count"] == EPISODE_LEN
     assert timing["per_query_ms"]["p50"] >= timing["per_step_ms"]["p50"]  # most steps only read the chunk
     assert "per model query (12)" in format_summary(res)
+    assert res["unstable_rollouts"] == 0 and "diverged" not in format_summary(res)
+    assert "the sim diverged in 2 rollout(s)" in format_summary({**res, "unstable_rollouts": 2})
     with pytest.raises(ValueError, match="validation rollouts the run chose its checkpoint on"):
         check_seed_set([VALIDATION_ROLLOUT_SEED + 3], "test", range(VALIDATION_ROLLOUT_SEED, VALIDATION_ROLLOUT_SEED + 5))
 
