@@ -16,7 +16,7 @@ import pytest
 
 from alohakit.cli import main
 from alohakit.experiment.aggregate import aggregate
-from alohakit.experiment.runner import PROBE_STEPS, Backend, run_grid, training_dir
+from alohakit.experiment.runner import PROBE_STEPS, Backend, run_cell, run_grid, training_dir
 from alohakit.experiment.spec import SpecError, load_spec, parse_spec
 from alohakit.metrics import wilson_interval
 
@@ -266,6 +266,12 @@ def test_cells_that_differ_only_in_inference_share_one_training(tmp_path, jobs):
     # a cell trained before trainings were shared resumes its own run
     (out / "cells" / "other" / "run").mkdir(parents=True)
     assert training_dir(out, other) == out / "cells" / "other"
+    # and one whose run was deleted is refused, not trained again elsewhere
+    (out / "cells" / "other" / "run").rmdir()
+    (out / "cells" / "other" / "trained.json").write_text("{}")
+    with pytest.raises(FileNotFoundError, match="run/ is gone"):
+        run_cell(other, out, FAKE)
+    assert not training_dir(out, other).exists()
 
 
 def stoppable_train(cell, data, run_dir, steps, resume):

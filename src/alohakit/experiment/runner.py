@@ -114,6 +114,12 @@ def run_cell(cell: Cell, out: Path, backend: Backend) -> dict[str, Any]:
         return _read(result_path)
     data = data_dir(out, cell.data)
     trained_in = training_dir(out, cell)
+    if trained_in != where and (where / "trained.json").exists():
+        # A cell trained before trainings were shared whose run/ was deleted: training it
+        # again would quietly replace its weights (and its budget's steps) with new ones.
+        raise FileNotFoundError(f"{where} says the cell was trained there ({where / 'trained.json'}) but its run/ "
+                                f"is gone, so it cannot be evaluated from its weights; to train it again, delete "
+                                f"{where / 'trained.json'} and {where / 'budget.json'}")
     run = trained_in / "run"
     steps = _steps(cell, trained_in, data, run, backend)
     if not (trained_in / "trained.json").exists():
