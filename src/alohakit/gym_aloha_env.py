@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from alohakit.robot import MAX_REWARD
-from alohakit.sim.env import DIVERGENCE_WARNINGS
+from alohakit.sim.env import clear_divergence, diverged
 from alohakit.sim.llvm_order import load_triton_before_mesa
 from alohakit.sim.render import headless_backend
 
@@ -119,14 +119,11 @@ class GymAlohaEnv:
         return self._observation(obs), self._info(0)
 
     def step(self, action):
-        physics = self.physics
-        data = physics.data.ptr
-        for warning in DIVERGENCE_WARNINGS:
-            data.warning[warning].number = 0
-        with physics.suppress_physics_errors():
+        data = self.physics.data.ptr
+        clear_divergence(data)
+        with self.physics.suppress_physics_errors():
             obs, reward, terminated, truncated, _ = self._env.step(np.asarray(action, dtype=np.float64))
-        if any(data.warning[warning].number for warning in DIVERGENCE_WARNINGS):
-            self._unstable_steps += 1
+        self._unstable_steps += diverged(data)
         stage = 0 if self._unstable_steps else int(reward)  # the rule of alohakit.sim.env
         self._max_stage = max(self._max_stage, stage)
         return self._observation(obs), stage, bool(terminated), bool(truncated), self._info(stage)

@@ -39,6 +39,17 @@ DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWAR
                        mujoco.mjtWarning.mjWARN_BADQACC)
 
 
+def clear_divergence(data: mujoco.MjData) -> None:
+    """Zero the divergence warnings' counters, so that `diverged` reports the next step alone."""
+    for warning in DIVERGENCE_WARNINGS:
+        data.warning[warning].number = 0
+
+
+def diverged(data: mujoco.MjData) -> bool:
+    """Whether MuJoCo flagged (and, auto-resetting, reset) a diverged state since `clear_divergence`."""
+    return any(data.warning[warning].number for warning in DIVERGENCE_WARNINGS)
+
+
 class _Robot:
     """Named access to the two arms' joints, finger actuators and mocap bodies."""
 
@@ -220,8 +231,7 @@ class AlohaSimEnv(gym.Env):
         else:
             self._apply_mocap(action.reshape(2, 8))
         m, d = self.model, self.data
-        for warning in DIVERGENCE_WARNINGS:
-            d.warning[warning].number = 0
+        clear_divergence(d)
         # mj_step2 + mj_step(n - 1) + mj_step1 is n full steps, and leaves positions,
         # contacts and sensors computed for the final state (what the reward reads) without
         # computing them twice.
@@ -229,8 +239,7 @@ class AlohaSimEnv(gym.Env):
         mujoco.mj_step(m, d, self._n_substeps - 1)
         mujoco.mj_step1(m, d)
         self._steps += 1
-        if any(d.warning[warning].number for warning in DIVERGENCE_WARNINGS):
-            self._unstable_steps += 1
+        self._unstable_steps += diverged(d)
         # Once MuJoCo has reset a diverged state, the objects and arms are where the model
         # file puts them, not where the episode brought them: no stage reached from there
         # is the policy's, so the rest of the episode earns nothing.
