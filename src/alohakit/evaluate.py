@@ -350,10 +350,9 @@ def evaluate(
     for result in tasks:
         if judge is not None:
             result.success = bool(judge(result))
-        diverged = (f"; the sim diverged in {result.unstable_steps} step(s), no stage after the first counts"
-                    if result.unstable_steps else "")
-        logger.log(logging.WARNING if result.unstable_steps else logging.INFO, "rollout seed %d: max reward %d, return "
-                   "%.0f%s", result.seed, result.max_reward, result.episode_return, diverged)
+        diverged = f"; diverged in {result.unstable_steps} step(s), no later stage counts" if result.unstable_steps else ""
+        logger.log(logging.WARNING if diverged else logging.INFO, "rollout seed %d: max reward %d, return %.0f%s",
+                   result.seed, result.max_reward, result.episode_return, diverged)
         if progress is not None:
             progress(result)
         results.append(result)
