@@ -227,6 +227,35 @@ def test_a_minutes_budget_counts_the_gradient_steps_alone(tmp_path):
     assert json.loads((out / "cells" / "act__seed0" / "result.json").read_text())["steps"] == 1200
 
 
+def precision_train(cell, data, run_dir, steps, resume):
+    """As a training on a machine whose `--precision auto` resolves by the seed: its run's
+    config.json stores the precision resolved."""
+    fake_train(cell, data, run_dir, steps, resume)
+    precision = ("bf16", "fp32")[cell.seed]
+    (Path(run_dir) / "config.json").write_text(json.dumps({"train": {"precision": precision}}))
+
+
+def test_each_seed_shows_the_precision_its_run_trained_in(tmp_path):
+    spec = load_spec(write(tmp_path, UNSWEPT))
+    out = tmp_path / "out"
+    backend = Backend(record=fake_record, train=precision_train, evaluate=fake_evaluate)
+    results = run_grid(spec, out, backend, log=lambda line: None)
+    assert [(r["cell"], r["precision"]) for r in results] == [
+        ("act__seed0", "bf16"), ("act__seed1", "fp32"), ("k__seed0", "bf16"), ("k__seed1", "fp32")]
+    # a result written before results kept the precision gets it from the run; one whose run
+    # folder is gone says so in the table rather than guess
+    for cell in ("act__seed0", "k__seed1"):
+        path = out / "cells" / cell / "result.json"
+        path.write_text(json.dumps({k: v for k, v in json.loads(path.read_text()).items() if k != "precision"}))
+    (training_dir(out, spec.cells[3]) / "run" / "config.json").unlink()
+    results = run_grid(spec, out, backend, log=lambda line: None)
+    assert [r["precision"] for r in results] == ["bf16", "fp32", "bf16", None]
+    aggregate("t", results, out)
+    table = (out / "results.md").read_text()
+    assert "| ACT (act) | transfer_cube | cube | 1 | 10 | fp32 | 2/4 |" in table
+    assert "| ACT (k) | transfer_cube | cube | 1 | 10 | not kept | 1/4 |" in table
+
+
 def test_only_the_chosen_cells_run_and_the_finished_ones_stay_in_the_results(tmp_path):
     spec = load_spec(write(tmp_path, SPEC))
     out = tmp_path / "out"
@@ -366,8 +395,8 @@ def test_aggregate_matches_hand_computed_figures(tmp_path):
     table = (out / "results.md").read_text()
     assert "| ACT | 88 ± 18 | 75 ± 35 | 75 ± 35 |" in table
     assert "| ACT (chunk_size=10) | 75 ± 35 | 50 ± 35 | 50 ± 35 |" in table
-    assert "| ACT | transfer_cube | cube | 1 | 10 | 2/4 | 15–85 % | last/te0.01 | 1 |" in table
-    assert "| ACT | transfer_cube | cube | 0 | 10 | 4/4 | 51–100 % | last/chunked | 0 |" in table
+    assert "| ACT | transfer_cube | cube | 1 | 10 | not kept | 2/4 | 15–85 % | last/te0.01 | 1 |" in table
+    assert "| ACT | transfer_cube | cube | 0 | 10 | not kept | 4/4 | 51–100 % | last/chunked | 0 |" in table
     assert "k__chunk_size=1__seed0 ([[cell]] 2): RuntimeError: the fake diverged" in table
     assert json.loads((out / "results.json").read_text())["groups"][0]["success"] == [75, pytest.approx(std)]
     assert [Path(p).name for p in summary["plots"]] == ["sweep_chunk_size.png"]
@@ -454,7 +483,7 @@ def test_table_reads_like_the_papers_table_1():
     assert table.index("| BeT |") < table.index("| ACT |")
     assert "Cube Transfer: tc_s (scripted) | tc_h (human)" in table
     # a result from before the env counted diverged rollouts says so rather than 0
-    assert "| BeT | transfer_cube | tc_s | 0 | 10 | 1/2 | 10–90 % | best/chunked | not counted |" in table
+    assert "| BeT | transfer_cube | tc_s | 0 | 10 | not kept | 1/2 | 10–90 % | best/chunked | not counted |" in table
 
 
 def test_cells_of_one_method_on_one_data_get_rows_of_their_own():
@@ -473,7 +502,7 @@ def test_cells_of_one_method_on_one_data_get_rows_of_their_own():
     assert "| ACT (dilated) | 90 \\| – | 80 \\| – | 2 \\| – |" in table
     assert "| ACT (state) | 90 \\| – | 80 \\| – | 40 \\| – |" in table
     assert "| ACT (wrist) | – \\| 90 | – \\| 80 | – \\| 0 |" in table
-    assert "| ACT (state) | insertion | push | 0 | 10 | 1/2 |" in table
+    assert "| ACT (state) | insertion | push | 0 | 10 | not kept | 1/2 |" in table
     shared = markdown("t", [group("a", "push", 2), group("b", "wrist", 0)], [])
     assert "| ACT | 90 \\| 90 | 80 \\| 80 | 2 \\| 0 |" in shared
     # fig8ab: a set-only cell (ensembling at k = 100) beside its method's chunk-size sweep

@@ -39,8 +39,8 @@ def groups(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
         for r in rs:
             k, n = r["test"]["successes"], r["test"]["episodes"]
             low, high = wilson_interval(k, n)
-            seeds.append({"seed": r["seed"], "steps": r["steps"], "successes": k, "episodes": n,
-                          "ci95": [low, high], "chosen": r["chosen"],
+            seeds.append({"seed": r["seed"], "steps": r["steps"], "precision": r.get("precision"), "successes": k,
+                          "episodes": n, "ci95": [low, high], "chosen": r["chosen"],
                           "unstable": r["test"].get("unstable_rollouts")})
         out.append({
             "group": group, "name": first["name"], "policy": first["policy"], "label": first["label"],
@@ -133,15 +133,17 @@ def markdown(title: str, gs: list[dict[str, Any]], failed: list[dict[str, Any]])
         lines.append("| " + " | ".join(cells) + " |")
     # A minutes budget is fixed in steps by the probe at the cell's start (runner.py), so seeds
     # of one cell can differ in steps with the machine's speed; the table shows what each got.
-    lines += ["", "Each seed: the gradient steps it trained, test successes, 95 % Wilson interval, the checkpoint and "
-              "mode chosen on validation, and the test rollouts in which the sim diverged (MuJoCo reset the state; "
-              "no stage counts after it; \"not counted\" for a cell evaluated before the env counted them).", "",
-              "| method | task | data | seed | steps | success | 95 % CI | chosen | diverged |",
-              "| --- | --- | --- | ---: | ---: | ---: | --- | --- | ---: |"]
+    lines += ["", "Each seed: the gradient steps it trained and their precision (\"not kept\" where its run's "
+              "config.json is gone), test successes, 95 % Wilson interval, the checkpoint and mode chosen on "
+              "validation, and the test rollouts in which the sim diverged (MuJoCo reset the state; no stage counts "
+              "after it; \"not counted\" for a cell evaluated before the env counted them).", "",
+              "| method | task | data | seed | steps | precision | success | 95 % CI | chosen | diverged |",
+              "| --- | --- | --- | ---: | ---: | --- | ---: | --- | --- | ---: |"]
     for g, label in zip(gs, labels):
         for s in g["seeds"]:
             diverged = "not counted" if s.get("unstable") is None else str(s["unstable"])
-            lines.append(f"| {label} | {g['task']} | {g['data']} | {s['seed']} | {s['steps']} | {s['successes']}/"
+            lines.append(f"| {label} | {g['task']} | {g['data']} | {s['seed']} | {s['steps']} | "
+                         f"{s.get('precision') or 'not kept'} | {s['successes']}/"
                          f"{s['episodes']} | {100 * s['ci95'][0]:.0f}–{100 * s['ci95'][1]:.0f} % | "
                          f"{s['chosen']['checkpoint']}/{s['chosen']['mode']} | {diverged} |")
     if failed:

@@ -160,9 +160,24 @@ def run_cell(cell: Cell, out: Path, backend: Backend) -> dict[str, Any]:
         "test": {key: test[key] for key in ("episodes", "successes", "success_rate", "success_ci95", "stages",
                                             "mean_return", "unstable_rollouts", "latency_ms") if key in test},
     }
+    result = _with_precision(result, out)
     write_json(result_path, result)
     (where / "error.json").unlink(missing_ok=True)
     return result
+
+
+def _with_precision(result: dict[str, Any], out: Path) -> dict[str, Any]:
+    """The result with the precision its run trained in, as the run's config.json stored it
+    resolved (`--precision auto` gives bf16 or fp32 by the machine, so seeds of one cell can
+    differ); None where that file is gone. Results written before they kept it get it here."""
+    from alohakit.checkpoint import CONFIG_FILE
+
+    if "error" in result or result.get("precision") is not None:
+        return result
+    run = result.get("run")  # a result from before trainings were shared names no run folder
+    config = out / run / CONFIG_FILE if run else None
+    train = json.loads(config.read_text()).get("train", {}) if config is not None and config.exists() else {}
+    return {**result, "precision": train.get("precision")}
 
 
 def _same_policy(run: Path, checkpoint: str, mode: str, done: list[dict[str, Any]]) -> dict[str, Any] | None:
@@ -264,7 +279,7 @@ def run_grid(spec: Spec, out: str | os.PathLike, backend: Backend, jobs: int = 1
     if not chosen:
         raise ValueError(f"no cell of {spec.path} matches {', '.join(only)}; its cells: "
                          f"{', '.join(c.id for c in spec.cells)}")
-    finished = {c.id: _read(cell_dir(out, c) / "result.json") for c in spec.cells
+    finished = {c.id: _with_precision(_read(cell_dir(out, c) / "result.json"), out) for c in spec.cells
                 if (cell_dir(out, c) / "result.json").exists()}
     (out / STOP_FILE).unlink(missing_ok=True)
     failed_data = record_data(replace(spec, cells=chosen), out, backend, log)
