@@ -176,8 +176,8 @@ def _with_precision(result: dict[str, Any], out: Path) -> dict[str, Any]:
         return result
     run = result.get("run")  # a result from before trainings were shared names no run folder
     config = out / run / CONFIG_FILE if run else None
-    train = json.loads(config.read_text()).get("train", {}) if config is not None and config.exists() else {}
-    return {**result, "precision": train.get("precision")}
+    precision = _read(config).get("train", {}).get("precision") if config and config.exists() else None
+    return {**result, "precision": precision}
 
 
 def _same_policy(run: Path, checkpoint: str, mode: str, done: list[dict[str, Any]]) -> dict[str, Any] | None:
