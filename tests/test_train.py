@@ -154,6 +154,7 @@ def test_cli_resume_and_mismatch_errors(tmp_path, write_episodes, capsys):
     # The run's own config is used on resume; conflicting options are refused.
     assert cli_main(["train", "--out", str(run), "--steps", "3", "--resume", "--device", "cpu"]) == 0
     assert torch.load(run / "train_state.pt", weights_only=True)["step"] == 3
+    assert load_run(run).train["steps"] == 3  # the run's config says how far it was trained
     refused(["train", "--out", str(run), "--steps", "4", "--resume", "--set", "image_size=64,64"], r"image_size: run \(32, 40\), now \(64, 64\)")
     refused(["train", "--out", str(run), "--steps", "4", "--resume", "--set", "cameras=top"], "cameras: run")
     # Data without one of the run's cameras: the error names the file.

@@ -221,6 +221,8 @@ def prepare_run(act: ACTConfig | BaselineConfig, train: dict[str, Any], run_dir:
     check_episodes(prepared.train_episodes + prepared.val_episodes, prepared.config.cameras,
                    _env_state_dim(prepared.config))
     check_stats_fit(prepared.config, prepared.stats, data_dir)
+    if write and resume:
+        _record_steps(run_dir, train.get("steps"))
     if write and not resume:
         data = {
             "dir": str(Path(data_dir).resolve()),
@@ -232,6 +234,14 @@ def prepare_run(act: ACTConfig | BaselineConfig, train: dict[str, Any], run_dir:
         }
         save_run(run_dir, RunInfo(prepared.config, train, data, prepared.stats, name, stages or {}))
     return prepared
+
+
+def _record_steps(run_dir: Path, steps: int | None) -> None:
+    """A run resumed to another step count says so in its config.json: the experiment
+    runner's minutes budgets resume a probe run of a few steps to the full budget."""
+    run = load_run(run_dir)
+    if steps is not None and run.train.get("steps") != steps:
+        save_run(run_dir, dataclasses.replace(run, train={**run.train, "steps": steps}))
 
 
 def _new_split(act: ACTConfig, train: dict[str, Any], infos: list[EpisodeInfo]) -> PreparedRun:
