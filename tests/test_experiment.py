@@ -227,6 +227,27 @@ def test_a_minutes_budget_counts_the_gradient_steps_alone(tmp_path):
     assert json.loads((out / "cells" / "act__seed0" / "result.json").read_text())["steps"] == 1200
 
 
+def test_the_seeds_of_a_minutes_budget_train_the_first_probes_steps(tmp_path):
+    # The fake machine slows down for each later seed: probed again, seed 1 would get 600 steps.
+    def slowing_train(cell, data, run_dir, steps, resume):
+        fake_train(cell, data, run_dir, steps, resume)
+        (Path(run_dir) / "train_state.pt").write_text("")
+        return 0.25 * (1 + cell.seed)
+
+    spec = load_spec(write(tmp_path, UNSWEPT.replace("steps = 10\n", "minutes = 5\n")))
+    out = tmp_path / "out"
+    run_grid(spec, out, Backend(record=fake_record, train=slowing_train, evaluate=fake_evaluate), log=lambda line: None)
+    trains = {cell: [(c["steps"], c["resume"]) for c in calls(out) if c.get("train") == cell]
+              for cell in ("act__seed0", "act__seed1", "k__seed0", "k__seed1")}
+    assert trains["act__seed0"] == [(PROBE_STEPS, False), (1200, True)]
+    assert trains["act__seed1"] == [(1200, False)]  # no probe: seed 0's steps
+    assert trains["k__seed0"] == [(PROBE_STEPS, False), (1200, True)]  # another training probes its own
+    assert trains["k__seed1"] == [(1200, False)]
+    act = [c for c in spec.cells if c.name == "act"]
+    budget = json.loads((training_dir(out, act[1]) / "budget.json").read_text())
+    assert budget["steps"] == 1200 and budget["from"] == training_dir(out, act[0]).name
+
+
 def precision_train(cell, data, run_dir, steps, resume):
     """As a training on a machine whose `--precision auto` resolves by the seed: its run's
     config.json stores the precision resolved."""

@@ -121,7 +121,7 @@ def run_cell(cell: Cell, out: Path, backend: Backend) -> dict[str, Any]:
                                 f"is gone, so it cannot be evaluated from its weights; to train it again, delete "
                                 f"{where / 'trained.json'} and {where / 'budget.json'}")
     run = trained_in / "run"
-    steps = _steps(cell, trained_in, data, run, backend)
+    steps = _steps(cell, out, trained_in, data, run, backend)
     if not (trained_in / "trained.json").exists():
         started = time.monotonic()
         backend.train(cell, str(data), str(run), steps, _has_state(run))
@@ -206,15 +206,22 @@ def _has_state(run: Path) -> bool:
     return train_state_path(run).exists()
 
 
-def _steps(cell: Cell, trained_in: Path, data: Path, run: Path, backend: Backend) -> int:
+def _steps(cell: Cell, out: Path, trained_in: Path, data: Path, run: Path, backend: Backend) -> int:
     """The cell's step budget; a minutes budget is measured once (budget.json) by a short
     first run of PROBE_STEPS, whose run the full training then resumes. The rate is the
     median gradient step's (TrainResult.step_seconds): data loading, a BYOL stage that runs
-    first (VINN, BeT) and the first step's warm-up are not part of the budget."""
+    first (VINN, BeT) and the first step's warm-up are not part of the budget. A seed whose
+    group already has a budget (another seed's) trains its steps without a probe of its own:
+    a probe of PROBE_STEPS reads the machine's speed of the moment, which would otherwise
+    enter the spread over the seeds."""
     if cell.minutes is None:
         return cell.steps
     path = trained_in / "budget.json"
     if path.exists():
+        return _read(path)["steps"]
+    sibling = _group_budget(cell, out)
+    if sibling is not None:
+        write_json(path, {**_read(sibling), "from": sibling.parent.name})
         return _read(path)["steps"]
     started = time.monotonic()
     step_seconds = backend.train(cell, str(data), str(run), PROBE_STEPS, _has_state(run))
@@ -223,6 +230,20 @@ def _steps(cell: Cell, trained_in: Path, data: Path, run: Path, backend: Backend
     steps = max(PROBE_STEPS, int(cell.minutes * 60 / max(step_seconds, 1e-9)))
     write_json(path, {"minutes": cell.minutes, "probe_steps": PROBE_STEPS, "step_s": step_seconds, "steps": steps})
     return steps
+
+
+def _group_budget(cell: Cell, out: Path) -> Path | None:
+    """The budget.json of another training seed of the cell's group (the same training but
+    for its seed), the earliest written; None if no other seed has one."""
+    found = []
+    for path in out.glob(f"train/{cell.policy}__{cell.data.name}__seed*__*/budget.json"):
+        seed = path.parent.name.rsplit("__seed", 1)[1].split("__", 1)[0]
+        if not seed.isdigit() or int(seed) == cell.seed:
+            continue
+        other = replace(cell, seed=int(seed), id=f"{cell.group}__seed{seed}")
+        if path.parent == training_dir(out, other):
+            found.append(path)
+    return min(found, key=lambda p: p.stat().st_mtime, default=None)
 
 
 # -- the grid --------------------------------------------------------------------------
