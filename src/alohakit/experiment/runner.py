@@ -210,8 +210,8 @@ def _steps(cell: Cell, out: Path, trained_in: Path, data: Path, run: Path, backe
     """The cell's step budget; a minutes budget is measured once (budget.json) by a short
     first run of PROBE_STEPS, whose run the full training then resumes. The rate is the
     median gradient step's (TrainResult.step_seconds): data loading, a BYOL stage that runs
-    first (VINN, BeT) and the first step's warm-up are not part of the budget. A seed whose
-    group already has a budget (another seed's) trains its steps without a probe of its own:
+    first (VINN, BeT) and the first step's warm-up are not part of the budget. A seed that
+    starts when its group has a budget (another seed's) trains its steps without a probe:
     a probe of PROBE_STEPS reads the machine's speed of the moment, which would otherwise
     enter the spread over the seeds."""
     if cell.minutes is None:
