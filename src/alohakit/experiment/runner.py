@@ -221,8 +221,9 @@ def _steps(cell: Cell, out: Path, trained_in: Path, data: Path, run: Path, backe
         return _read(path)["steps"]
     sibling = _group_budget(cell, out)
     if sibling is not None:
-        write_json(path, {**_read(sibling), "from": sibling.parent.name})
-        return _read(path)["steps"]
+        budget = {**_read(sibling), "from": sibling.parent.name}
+        write_json(path, budget)
+        return budget["steps"]
     started = time.monotonic()
     step_seconds = backend.train(cell, str(data), str(run), PROBE_STEPS, _has_state(run))
     if not step_seconds:  # a backend that does not time its steps: the whole call
